@@ -1,11 +1,13 @@
 """Schedules, the same for every method: how many scans, iterations, which optimizer and backbone.
 
 The ``ci``, ``quick`` and ``cpu`` presets are sized for a 2-core machine (times are for a
-``source_only`` run with one thread, excluding the one-off synthetic data generation; a dual-branch
-method such as LiDARWeather costs about twice as much per iteration). ``cpu`` projects to 64 x 1024:
-on ``quick``'s schedule that raised the target mIoU of source_only from 11.9 to 16.5 (seed 0) at
-1.7 times the cost, because at 512 columns only a quarter of the points own a pixel; a ``cpu`` run of
-source_only took 291 s here and scored 17.8. ``paper`` is the papers' recipe for
+``source_only`` run with one thread while a second run shares the machine, excluding the one-off
+synthetic data generation; a dual-branch method such as LiDARWeather costs about 2.4 times as much per
+iteration, ``lga`` about 3 times). ``cpu`` is the study behind the committed tables: every method and
+ablation variant over 5 seeds has to fit in about an hour and a half of this machine, which is what
+fixes its 200 iterations. Measured on this machine (seed 0, 160 source scans): 64 x 512 for 340
+iterations scored 13.9 target mIoU in 91 s of training, 64 x 1024 for 200 iterations (the same cost)
+11.4, so the study spends its budget on iterations, not columns. ``paper`` is the papers' recipe for
 GPUs on the real datasets: MinkUNet, 15 epochs, SGD lr 0.24, momentum 0.9, Nesterov, weight decay 1e-4,
 linear warm-up then cosine (LiDARWeather's released config, ``shared/reference/methods.md`` 2.3).
 """
@@ -78,13 +80,13 @@ PRESETS: Mapping[str, Preset] = {
         ),
         Preset(
             "quick",
-            "try the protocol: a run in under three minutes",
+            "try the protocol: a run in about a minute",
             48,
             24,
             8,
             batch_size=2,
-            iterations=400,
-            budget_s=180,
+            iterations=200,
+            budget_s=70,
         ),
         Preset(
             "cpu",
@@ -93,9 +95,8 @@ PRESETS: Mapping[str, Preset] = {
             48,
             16,
             batch_size=2,
-            iterations=600,
-            backbone_params={"width": 1024},
-            budget_s=480,
+            iterations=200,
+            budget_s=70,
         ),
         Preset(
             "paper",
