@@ -93,13 +93,17 @@ class Adapter(nn.Module):
         self.mlp = nn.Sequential(nn.Linear(4 + dim, dim), nn.ReLU())
 
     def forward(self, rows, p, nbr, mu, d, v):
-        """Cues of the pooled points ``rows`` (their neighbours index all of ``p``)."""
-        pk = p[nbr[rows]]  # (R, K, 3)
-        q = p[rows]
-        pi = q[:, None].expand_as(pk)
-        mu, d, v = mu[rows], d[rows], v[rows]
-        x = torch.cat([pi, pk, pi - pk, mu[:, None].expand_as(pk), d[:, None].expand(-1, pk.shape[1], -1)], 2)
-        ell = self.phi(x)
+        """Cues of the pooled points ``rows`` (their neighbours index all of ``p``).
+
+        ``phi``'s linear layer is applied term by term, ``W [p_i, p_k, p_i - p_k, mu_i, d_i] + b =
+        (W_1 + W_3) p_i + W_4 mu_i + W_5 d_i + b + (W_2 - W_3) p_k``: the same function, but the
+        per-point part is computed once per point instead of once per neighbour.
+        """
+        q, mu, d, v = p[rows], mu[rows], d[rows], v[rows]
+        w, b = self.phi[0].weight, self.phi[0].bias
+        per_point = q @ (w[:, 0:3] + w[:, 6:9]).T + mu @ w[:, 9:12].T + d @ w[:, 12:14].T + b
+        per_neighbour = (p @ (w[:, 3:6] - w[:, 6:9]).T).index_select(0, nbr[rows].reshape(-1))
+        ell = self.phi[1](per_point[:, None] + per_neighbour.view(len(rows), nbr.shape[1], -1))  # (R, K, dim)
         c = torch.softmax(self.fc(ell), dim=1)
         f = (c * ell).sum(1)
         return torch.cat([self.mlp(torch.cat([v, f], 1)), q], 1)

@@ -314,6 +314,26 @@ def test_vulnerability_is_high_at_edges_and_sparse_points():
     assert cues.s[-1] > cues.s[corner].max() > cues.s[interior].mean()
 
 
+def test_adapter_computes_equations_1_to_3():
+    """l_ik = phi([p_i, p_k, p_i - p_k, mu_i, d_i]), c_ik = softmax_k FC(l_ik), f_i = sum_k c_ik l_ik,
+    g_i = [MLP([v_i, f_i]), p_i], written out literally against the adapter's factored phi."""
+    import torch
+    from stfbench_methods.lga import Adapter
+
+    torch.manual_seed(0)
+    m, k = 50, 6
+    p, mu, d, v = torch.randn(m, 3), torch.randn(m, 3), torch.rand(m, 2), torch.randn(m, 4)
+    nbr = torch.randint(0, m, (m, k))
+    adapter = Adapter(8)
+    rows = torch.tensor([3, 7, 11])
+    pi, pk = p[rows][:, None].expand(-1, k, -1), p[nbr[rows]]
+    x = torch.cat([pi, pk, pi - pk, mu[rows][:, None].expand(-1, k, -1), d[rows][:, None].expand(-1, k, -1)], 2)
+    ell = adapter.phi(x)
+    f = (torch.softmax(adapter.fc(ell), dim=1) * ell).sum(1)
+    expected = torch.cat([adapter.mlp(torch.cat([v[rows], f], 1)), p[rows]], 1)
+    torch.testing.assert_close(adapter(rows, p, nbr, mu, d, v), expected)
+
+
 def test_lga_without_drop_only_reweights_and_with_drop_trains_the_adapter(trained):
     record, err = trained["lga"]
     assert err is None and "adapter" in record["training"]["curve"][-1]
