@@ -3,8 +3,16 @@ is installed once, not once per session (``shared/reference/harness.md`` section
 
     nox -s tests      unit tests (benchmarks run once as plain tests, untimed)
     nox -s lint       ruff check and ruff format --check
-    nox -s bench      pytest-benchmark timings -> results/bench.json
-    nox -s main       the main job (README): the default comparison on synthetic data
+    nox -s bench      pytest-benchmark timings -> results/bench.json and results/bench.md
+    nox -s main       the main job (README): the default comparison on synthetic data, quick preset
+    nox -s "method(name='lga')"   one method over seeds 0-2 (quick preset; options after --)
+    nox -s compare    the cpu study's Table I and per-weather tables (runs what is missing, 5 seeds)
+    nox -s ablation   Tables II (W x K) and III (C / L / Drop)
+    nox -s synlidar   Table IV: synthetic SynLiDAR-like -> STF-like
+    nox -s regress    rerun results/regress and fail on any changed metric
+
+Options after ``--`` go to the ``stfbench`` command of the session, for example
+``nox -s compare -- --preset quick --seeds 0 1 2``.
 
 The torch requirement defaults to ``torch==2.13.0``, the CPU build on this project's machines; set
 ``STFBENCH_TORCH`` (for example ``STFBENCH_TORCH=torch``) to install another one.
@@ -23,6 +31,21 @@ nox.options.sessions = ["tests", "lint"]
 ROOT = Path(__file__).resolve().parent
 ENV = ROOT / ".nox" / "shared"
 TORCH = os.environ.get("STFBENCH_TORCH", "torch==2.13.0")
+
+
+def registered_methods() -> list[str]:
+    """The ``name = "..."`` of every method class in methods/ (read with ast: nox's Python has no torch)."""
+    import ast
+
+    names = []
+    for path in sorted((ROOT / "methods").glob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ClassDef):
+                for stmt in node.body:
+                    if (isinstance(stmt, ast.Assign) and [getattr(t, "id", None) for t in stmt.targets] == ["name"]
+                            and isinstance(stmt.value, ast.Constant)):  # fmt: skip
+                        names.append(stmt.value.value)
+    return names
 
 
 def shared_env(session: nox.Session) -> None:
@@ -76,3 +99,35 @@ def main(session: nox.Session) -> None:
     """
     run(session, "stfbench", "run", "--method", "all", "--seeds", "0", "1", "2", "--preset", "quick", "--jobs", "2",
         *session.posargs)  # fmt: skip
+
+
+@nox.session(python=False)
+@nox.parametrize("name", registered_methods())
+def method(session: nox.Session, name: str) -> None:
+    """One registered method over seeds 0-2 on the quick preset (records under results/runs)."""
+    run(session, "stfbench", "run", "--method", name, "--seeds", "0", "1", "2", "--preset", "quick", "--jobs", "2",
+        *session.posargs)  # fmt: skip
+
+
+@nox.session(python=False)
+def compare(session: nox.Session) -> None:
+    """Table I layout and the per-weather table: every method, 5 seeds, cpu preset; tables and figures."""
+    run(session, "stfbench", "study", "compare", *session.posargs)
+
+
+@nox.session(python=False)
+def ablation(session: nox.Session) -> None:
+    """Tables II (W x K) and III (C / L / Drop) against lidarweather."""
+    run(session, "stfbench", "study", "ablation", *session.posargs)
+
+
+@nox.session(python=False)
+def synlidar(session: nox.Session) -> None:
+    """Table IV layout: synthetic SynLiDAR-like -> STF-like."""
+    run(session, "stfbench", "study", "synlidar", *session.posargs)
+
+
+@nox.session(python=False)
+def regress(session: nox.Session) -> None:
+    """Rerun the committed ci-preset records of every method; fails naming the method and metric."""
+    run(session, "stfbench", "regress", "results/regress", *session.posargs)

@@ -179,6 +179,85 @@ def _eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def _study(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from .engine.run import Request, run
+    from .studies import STUDIES, TABLES
+    from .tables import build, write_all
+
+    names = list(TABLES) if args.name == "all" else [args.name]
+    failed = False
+    for study_name in dict.fromkeys(s for n in names for s in TABLES[n]):
+        study = STUDIES[study_name]
+        request = Request(
+            methods=[], variants=[(r.method, dict(r.sets)) for r in study.rows], seeds=args.seeds, preset=args.preset,
+            source=study.source, target=study.target, jobs=args.jobs, runs_dir=Path(args.runs), force=args.force,
+        )  # fmt: skip
+
+        def report(job, record, err, reused):
+            what = "reused" if reused else ("failed" if err else "wrote")
+            print(f"{what} {job.record}" + (f": {err}" if err else ""), file=sys.stderr if err else sys.stdout)
+
+        print(f"study {study.name}: {study.title}")
+        failed |= any(err for _, _, err in run(request, _Bars(), report))
+    names = [n for n in TABLES if n in names or (n == "weather" and "compare" in names)]
+    tables = {name: build(name, Path(args.runs), args.preset, args.protocol) for name in names}
+    for name, group in tables.items():
+        for path in write_all(name, group, Path(args.tables)):
+            print(f"wrote {path}")
+    if not args.no_figures:
+        from .figures import study_figures
+
+        for path in study_figures(tables, Path(args.figures)):
+            print(f"wrote {path}")
+    return 1 if failed else 0
+
+
+def _qualitative(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from .figures import qualitative, study_checkpoints
+
+    checkpoints = study_checkpoints(Path(args.runs), args.preset, args.seed, ("Source-only", "Ours (lga)"))
+    print(f"wrote {qualitative(checkpoints, Path(args.out), args.street)}")
+    return 0
+
+
+def _table(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from .tables import build, render, write_all
+
+    tables = build(args.name, Path(args.runs), args.preset, args.protocol)
+    if args.out:
+        for path in write_all(args.name, tables, Path(args.out)):
+            print(f"wrote {path}")
+    else:
+        print(render(tables, args.format), end="")
+    return 0
+
+
+def _regress(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from .engine.regress import TOLERANCE, check, update
+
+    if args.update:
+        for path in update(Path(args.records), args.jobs):
+            print(f"wrote {path}")
+        return 0
+    outcomes = check(Path(args.records), args.jobs)
+    for o in outcomes:
+        mode = "exact" if o.exact else f"within {TOLERANCE} mIoU points (platform differs from the record's)"
+        print(f"{'ok' if o.ok else 'FAIL'} {o.variant} seed {o.seed} [{mode}]")
+        for problem in o.problems:
+            print(f"    {o.variant}: {problem}")
+    bad = [o for o in outcomes if not o.ok]
+    print(f"{len(outcomes) - len(bad)} of {len(outcomes)} regression records reproduce")
+    return 1 if bad else 0
+
+
 def _methods(args: argparse.Namespace) -> int:
     from tabulate import tabulate
 
@@ -296,6 +375,45 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--protocol", default="semantickitti", choices=("semantickitti", "mmdet3d", "pointdr"))
     ev.add_argument("--export-predictions", metavar="DIR", help="write sequences/XX/predictions/*.label in raw ids")
     ev.set_defaults(func=_eval)
+
+    from .studies import TABLES
+    from .tables import FORMATS
+
+    study = commands.add_parser("study", help="run the runs a table needs (reusing complete records), then write it")
+    study.add_argument("name", choices=(*TABLES, "all"), help="compare (with weather), ablation, synlidar or all")
+    study.add_argument("--preset", default="cpu", help="schedule (default cpu, the committed study)")
+    study.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2, 3, 4])
+    study.add_argument("--jobs", type=int, default=2, help="runs in parallel (default 2)")
+    study.add_argument("--runs", default="results/runs", help="records folder (default results/runs)")
+    study.add_argument("--tables", default="results/tables", help="where the tables go (default results/tables)")
+    study.add_argument("--figures", default="results/figures", help="where the figures go (default results/figures)")
+    study.add_argument("--no-figures", action="store_true", help="write the tables only")
+    study.add_argument("--protocol", default="semantickitti", choices=("semantickitti", "mmdet3d", "pointdr"))
+    study.add_argument("--force", action="store_true", help="rerun even where a complete record exists")
+    study.set_defaults(func=_study)
+
+    table = commands.add_parser("table", help="a table in the paper's layout from run records (runs nothing)")
+    table.add_argument("name", choices=TABLES, help="compare, weather, ablation or synlidar")
+    table.add_argument("--runs", default="results/runs", help="records folder (default results/runs)")
+    table.add_argument("--preset", default="cpu", help="whose records (default cpu)")
+    table.add_argument("--protocol", default="semantickitti", choices=("semantickitti", "mmdet3d", "pointdr"))
+    table.add_argument("--format", default="markdown", choices=FORMATS, help="printed format (default markdown)")
+    table.add_argument("--out", metavar="DIR", help="write NAME.md, .tex, .csv and .json there instead of printing")
+    table.set_defaults(func=_table)
+
+    qual = commands.add_parser("qualitative", help="Figure 5: one street in each weather; truth, source-only, lga")
+    qual.add_argument("--out", default="results/figures/qualitative.png", help="PNG file")
+    qual.add_argument("--runs", default="results/runs", help="records folder (default results/runs)")
+    qual.add_argument("--preset", default="cpu", help="whose models (default cpu)")
+    qual.add_argument("--seed", type=int, default=0, help="the models of this seed (default 0)")
+    qual.add_argument("--street", type=int, default=0, help="which synthetic street (default 0)")
+    qual.set_defaults(func=_qualitative)
+
+    regress = commands.add_parser("regress", help="rerun the committed regression records and compare every metric")
+    regress.add_argument("records", nargs="?", default="results/regress", help="default results/regress")
+    regress.add_argument("--update", action="store_true", help="rewrite the records of every registered method")
+    regress.add_argument("--jobs", type=int, default=2, help="runs in parallel (default 2)")
+    regress.set_defaults(func=_regress)
 
     commands.add_parser("methods", help="list the registered methods and their parameters").set_defaults(func=_methods)
     commands.add_parser("backbones", help="list the backbones and their parameters").set_defaults(func=_backbones)

@@ -41,6 +41,32 @@ def _array(x) -> np.ndarray:
     return np.asarray(x).reshape(-1)
 
 
+def class_iou(matrices: np.ndarray, protocol: str = "semantickitti", subset: bool = False) -> np.ndarray:
+    """Per-class IoU of a ``(..., C, C)`` stack of confusion matrices under ``protocol`` (the table
+    above); NaN where the protocol leaves a class out. ``subset=True`` for a per-weather part of a split."""
+    if protocol not in PROTOCOLS:
+        raise StfbenchError(f"unknown IoU protocol {protocol!r}; valid: {', '.join(PROTOCOLS)}")
+    m = np.asarray(matrices)
+    tp = np.diagonal(m, axis1=-2, axis2=-1)
+    gt, pred = m.sum(-1), m.sum(-2)
+    union = gt + pred - tp
+    with np.errstate(invalid="ignore", divide="ignore"):
+        iou = np.where(union > 0, tp / np.maximum(union, 1), np.nan)
+    if protocol == "semantickitti":
+        iou = np.nan_to_num(iou, nan=0.0)
+    elif protocol == "pointdr":
+        iou = np.where(gt == 0, np.nan if subset else 1.0, iou)
+    return iou
+
+
+def mean_iou(matrices: np.ndarray, protocol: str = "semantickitti", subset: bool = False) -> np.ndarray:
+    """mIoU of each matrix of a ``(..., C, C)`` stack (NaN where no class is averaged)."""
+    iou = class_iou(matrices, protocol, subset)
+    n = (~np.isnan(iou)).sum(-1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(n > 0, np.nansum(iou, -1) / np.maximum(n, 1), np.nan)
+
+
 @dataclass(frozen=True)
 class IoUReport:
     """Per-class IoU and their mean under one protocol; ``averaged`` says which classes entered it."""
@@ -133,20 +159,10 @@ class ConfusionMatrix:
 
     def score(self, protocol: str = "semantickitti", subset: bool = False) -> IoUReport:
         """Per-class IoU and mIoU under ``protocol``; ``subset=True`` for a per-weather part of a split."""
-        if protocol not in PROTOCOLS:
-            raise StfbenchError(f"unknown IoU protocol {protocol!r}; valid: {', '.join(PROTOCOLS)}")
-        tp, gt, pred = self.tp, self.gt_count, self.pred_count
-        union = gt + pred - tp
-        with np.errstate(invalid="ignore", divide="ignore"):
-            iou = np.where(union > 0, tp / np.maximum(union, 1), np.nan)
-        absent = gt == 0
-        if protocol == "semantickitti":
-            iou = np.nan_to_num(iou, nan=0.0)
-        elif protocol == "pointdr":
-            iou = np.where(absent, np.nan if subset else 1.0, iou)
+        iou = class_iou(self.matrix, protocol, subset)
         averaged = ~np.isnan(iou)
         miou = float(iou[averaged].mean()) if averaged.any() else float("nan")
-        accuracy = float(tp.sum() / self.total) if self.total else float("nan")
+        accuracy = float(self.tp.sum() / self.total) if self.total else float("nan")
         return IoUReport(protocol, iou, averaged, miou, accuracy)
 
     def to_list(self) -> list[list[int]]:

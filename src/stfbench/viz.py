@@ -92,6 +92,27 @@ def render_row(scans: Sequence[Scan], titles: Sequence[str], out: str | Path, ex
     return _save(fig, out, plt)
 
 
+def render_grid(rows: Sequence[tuple[str, Sequence[Scan]]], titles: Sequence[str], out: str | Path,
+                extent: float = 35.0) -> Path:  # fmt: skip
+    """``out`` (PNG): bird's-eye views, one row per ``(row label, scans)``, one column per title."""
+    plt = _figure()
+    n, m = len(titles), len(rows)
+    fig = plt.figure(figsize=(3.0 * n + 0.6, 3.0 * m + 0.8), dpi=110)
+    present = np.zeros(NUM_CLASSES, bool)
+    left, width, height = 0.6 / (3.0 * n + 0.6), (3.0 * n) / (3.0 * n + 0.6) / n, (1 - 0.8 / (3.0 * m + 0.8)) / m
+    for i, (label, scans) in enumerate(rows):
+        bottom = 1 - (i + 1) * height
+        for k, (scan, title) in enumerate(zip(scans, titles, strict=True)):
+            ax = fig.add_axes((left + k * width + 0.003, bottom + 0.01, width - 0.006, height - 0.03))
+            _bev(ax, scan, extent, title if i == 0 else "")
+            if k == 0:
+                ax.set_ylabel(label, fontsize=10)
+            if scan.labels is not None:
+                present |= np.bincount(scan.labels, minlength=256)[:NUM_CLASSES] > 0
+    _legend(fig, present)
+    return _save(fig, out, plt)
+
+
 def _save(fig, out: str | Path, plt) -> Path:
     out = Path(out)
     try:

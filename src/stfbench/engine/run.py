@@ -31,7 +31,8 @@ from .train import Interrupted, configure_torch, train
 @dataclass
 class Request:
     methods: list[str]
-    sets: dict[str, str] = field(default_factory=dict)
+    sets: dict[str, str] = field(default_factory=dict)  # applies to the one method named
+    variants: list[tuple[str, dict[str, str]]] = field(default_factory=list)  # (method, sets); replaces both
     seeds: list[int] = field(default_factory=lambda: [0])
     preset: str = "quick"
     source: str = "synthetic-kitti"
@@ -63,13 +64,17 @@ def resolve(request: Request) -> tuple[Preset, DataSpec, DataSpec, list[Job]]:
     names = list(methods()) if request.methods == ["all"] else request.methods
     if request.sets and len(names) != 1:
         raise StfbenchError("--set applies to one method; name exactly one with --method")
+    variants = request.variants or [(name, request.sets) for name in names]
     if not request.seeds:
         raise StfbenchError("--seeds needs at least one seed")
     backbone_cls = get_backbone(preset.backbone)
-    jobs = []
-    for name in names:
+    jobs, planned = [], set()
+    for name, sets in variants:
         cls = get_method(name)
-        params = method_params(name, request.sets)
+        params = method_params(name, sets)
+        if variant_name(cls, params) in planned:  # two table rows can be the same run
+            continue
+        planned.add(variant_name(cls, params))
         backbone_params = {**preset.backbone_params, **cls.backbone_options(params)}
         resolved_backbone = as_dict(coerce(backbone_cls.Config, backbone_params, f"backbone {preset.backbone}"))
         for seed in request.seeds:

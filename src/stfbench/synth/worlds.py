@@ -241,23 +241,32 @@ WRITERS: Mapping[str, Callable[..., Path]] = {
 }
 
 
-def preview(out: str | Path, seed: int = 0, layout: str | None = None) -> Path:
-    """A picture of one street: the KITTI-like clear scan beside the STF-like scan in each weather
-    (severity in the middle of each weather's range), labels in the SemanticKITTI palette."""
-    from ..viz import render_row
-
+def weather_series(seed: int = 0, layout: str | None = None) -> tuple[Scan, list[tuple[str, str, Scan]]]:
+    """One street: its KITTI-like clear scan, and its STF-like scan in each weather with the severity in
+    the middle of the weather's range, as ``(weather, description, scan)`` with SemanticKITTI train ids."""
     rng = scan_rng(seed, "preview", 0)
     scene = make_scene(rng, "kitti", layout)
     source = sweep(scene, get_sensor("hdl64e"), rng)
-    scans = [Scan(source.points, _KITTI.apply(source.raw), scan_id="source")]
-    titles = [f"KITTI-like, clear ({scene.layout})"]
     clear = sweep(scene, get_sensor("hdl64-s3d"), rng)
     stf = get_label_map("semanticstf")
+    out = []
     for weather in WEATHERS:
         spec = get_weather(weather)
         value = (spec.low + spec.high) / 2
         res = spec(clear, value, scan_rng(seed, weather, 0))
         labels = stf.apply(semanticstf_labels(res.sweep.raw, res.noise))
-        scans.append(Scan(res.sweep.points, labels, scan_id=weather))
-        titles.append(f"STF-like, {weather.replace('_', ' ')} ({spec.parameter.split(',')[0]} {value:g})")
+        out.append((weather, f"{spec.parameter.split(',')[0]} {value:g}",
+                    Scan(res.sweep.points, labels, scan_id=f"{scene.layout}/{weather}", weather=weather)))  # fmt: skip
+    return Scan(source.points, _KITTI.apply(source.raw), scan_id=f"{scene.layout}/source"), out
+
+
+def preview(out: str | Path, seed: int = 0, layout: str | None = None) -> Path:
+    """A picture of one street: the KITTI-like clear scan beside the STF-like scan in each weather
+    (severity in the middle of each weather's range), labels in the SemanticKITTI palette."""
+    from ..viz import render_row
+
+    source, series = weather_series(seed, layout)
+    scans = [source] + [scan for _, _, scan in series]
+    titles = [f"KITTI-like, clear ({source.scan_id.split('/')[0]})"]
+    titles += [f"STF-like, {w.replace('_', ' ')} ({what})" for w, what, _ in series]
     return render_row(scans, titles, out)

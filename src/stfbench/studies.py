@@ -1,0 +1,111 @@
+"""The studies behind the paper's tables: which runs each needs, how its rows are labelled, what they
+are compared against.
+
+=============  ==========================================  ============================  ===============
+study          rows                                        source                        paper table
+=============  ==========================================  ============================  ===============
+``compare``    every registered baseline and ``lga``       synthetic KITTI-like          Table I
+``wk``         ``lidarweather``, ``lga`` W x K             synthetic KITTI-like          Table II
+``components`` ``lidarweather``, ``lga`` C / L / Drop       synthetic KITTI-like          Table III
+``synlidar``   as ``compare``                              synthetic SynLiDAR-like       Table IV
+=============  ==========================================  ============================  ===============
+
+The target is always the STF-like val split. ``compare`` and ``synlidar`` measure differences against
+``source_only``, the ablations against ``lidarweather`` (the pipeline the adapter is added to). Table
+III has no row with all three components off; its seven rows are the ones below, and
+:mod:`stfbench_methods.lga` defines what each combination computes.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+
+from .errors import StfbenchError
+from .taxonomy import CLASS_NAMES
+
+THINGS6 = ("car", "bicycle", "motorcycle", "truck", "other-vehicle", "person")  # Tables II and III
+
+
+@dataclass(frozen=True)
+class Row:
+    label: str  # as the paper's table labels it
+    method: str
+    sets: Mapping[str, str] = field(default_factory=dict)
+    paper: str | None = None  # the published row it corresponds to, if any
+
+
+@dataclass(frozen=True)
+class Study:
+    name: str
+    title: str
+    source: str
+    rows: tuple[Row, ...]
+    baseline: str  # label of the row differences are measured against
+    columns: tuple[str, ...]  # class names shown per row (mIoU always averages all 19)
+    paper: str  # the file under results/paper/
+    target: str = "synthetic-stf"
+
+    def row(self, label: str) -> Row:
+        for r in self.rows:
+            if r.label == label:
+                return r
+        raise StfbenchError(f"study {self.name}: no row {label!r}")
+
+
+COMPARISON = (
+    Row("Source-only", "source_only", paper="Source-only"),
+    Row("Dropout", "dropout", paper="Dropout"),
+    Row("Perturbation", "perturbation", paper="Perturbation"),
+    Row("PolarMix", "polarmix", paper="PolarMix"),
+    Row("PointDR", "pointdr", paper="PointDR"),
+    Row("LiDARWeather", "lidarweather", paper="LiDARWeather"),
+    Row("Ours (lga)", "lga", paper="Ours"),
+)
+
+
+def _cld(c: bool, local: bool, drop: bool) -> Row:
+    sets = {k: "false" for k, on in (("circular", c), ("local", local), ("drop", drop)) if not on}
+    mark = lambda on: "✓" if on else "✗"  # noqa: E731
+    label = f"C {mark(c)} L {mark(local)} Drop {mark(drop)}"
+    return Row(label, "lga", sets, paper=label)
+
+
+STUDIES: Mapping[str, Study] = {
+    s.name: s
+    for s in (
+        Study("compare", "Synthetic KITTI-like -> STF-like (Table I layout)", "synthetic-kitti",
+              COMPARISON, "Source-only", CLASS_NAMES, "table1"),
+        Study("wk", "Window W and neighbours K of the adapter (Table II layout)", "synthetic-kitti", (
+            Row("LiDARWeather", "lidarweather", paper="LiDARWeather"),
+            Row("Ours (W=256, K=8)", "lga", {"k": "8"}, paper="Ours (W=256, K=8)"),
+            Row("Ours (W=256, K=16)", "lga", {}, paper="Ours (W=256, K=16)"),
+            Row("Ours (W=512, K=8)", "lga", {"window": "512", "k": "8"}, paper="Ours (W=512, K=8)"),
+            Row("Ours (W=512, K=16)", "lga", {"window": "512"}, paper="Ours (W=512, K=16)"),
+        ), "LiDARWeather", THINGS6, "table2"),
+        Study("components", "Components: circular padding C, local window L, Drop (Table III layout)",
+              "synthetic-kitti", (
+            Row("LiDARWeather", "lidarweather"),
+            _cld(True, False, False), _cld(False, True, False), _cld(True, True, False),
+            _cld(True, False, True), _cld(False, True, True), _cld(False, False, True), _cld(True, True, True),
+        ), "LiDARWeather", THINGS6, "table3"),
+        Study("synlidar", "Synthetic SynLiDAR-like -> STF-like (Table IV layout)", "synthetic-synlidar",
+              COMPARISON, "Source-only", CLASS_NAMES, "table4"),
+    )
+}  # fmt: skip
+
+#: The studies ``stfbench table NAME`` and the nox sessions know: ``weather`` is ``compare`` by weather,
+#: ``ablation`` is ``wk`` and ``components``.
+TABLES: Mapping[str, tuple[str, ...]] = {
+    "compare": ("compare",),
+    "weather": ("compare",),
+    "ablation": ("wk", "components"),
+    "synlidar": ("synlidar",),
+}
+
+
+def get_study(name: str) -> Study:
+    try:
+        return STUDIES[name]
+    except KeyError:
+        raise StfbenchError(f"unknown study {name!r}; valid: {', '.join(STUDIES)}") from None

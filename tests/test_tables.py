@@ -1,0 +1,258 @@
+"""Statistics, tables, studies and the regression check: honest numbers, separate published rows."""
+
+from __future__ import annotations
+
+import ast
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from stfbench.cli import main
+from stfbench.engine import presets, regress
+from stfbench.engine.evaluate import sparse
+from stfbench.engine.records import FORMAT, record_path
+from stfbench.errors import StfbenchError
+from stfbench.methods import get_method, method_params, methods, variant_name
+from stfbench.metrics import ConfusionMatrix, mean_iou
+from stfbench.stats import Runs, paired_difference
+from stfbench.studies import STUDIES, TABLES
+from stfbench.tables import build, paper_notes, render
+
+REPO = Path(__file__).resolve().parents[1]
+SCHEDULE = presets.PRESETS["cpu"].as_dict()
+
+
+def cm(correct: int, wrong: int, classes=(0, 8, 9)) -> ConfusionMatrix:
+    """Per scan: ``correct`` points right and ``wrong`` points confused, for each class in ``classes``."""
+    m = np.zeros((19, 19), np.int64)
+    for c in classes:
+        m[c, c] = correct
+        m[c, (c + 1) % 19] = wrong
+    return ConfusionMatrix(19, m)
+
+
+def record(method: str, seed: int, scans: list[ConfusionMatrix], sets=None, schedule=None, weathers=None) -> dict:
+    cls = get_method(method)
+    params = method_params(method, sets or {})
+    weathers = weathers or ["snow", "rain"] * (len(scans) // 2) + ["snow"] * (len(scans) % 2)
+    return {
+        "format": FORMAT,
+        "status": "complete",
+        "config_hash": "x",
+        "config": {
+            "method": method,
+            "variant": variant_name(cls, params),
+            "seed": seed,
+            "preset": "cpu",
+            "source": "synthetic-kitti",
+            "target": "synthetic-stf",
+            "schedule": schedule or SCHEDULE,
+            "data": {"source": "a", "target": "b"},
+            "backbone": "rangeunet",
+        },  # fmt: skip
+        "per_scan": [
+            {"id": f"{k:06d}", "weather": w, "cm": sparse(c)}
+            for k, (c, w) in enumerate(zip(scans, weathers, strict=True))
+        ],
+        "checkpoint": None,
+    }
+
+
+def write(runs: Path, rec: dict) -> None:
+    path = record_path(runs, rec["config"])
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(rec))
+
+
+def runs_of(label, recs) -> Runs:
+    return Runs(label, recs[0]["config"]["variant"], {r["config"]["seed"]: r for r in recs})
+
+
+def test_a_cell_is_the_mean_and_sample_sd_over_seeds():
+    recs = [record("source_only", s, [cm(10 + 10 * s, 10)] * 4) for s in range(3)]
+    cell = runs_of("a", recs).miou()
+    values = [100 * float(mean_iou(cm(10 + 10 * s, 10).matrix * 4)) for s in range(3)]
+    assert cell.values == pytest.approx(values) and cell.seeds == (0, 1, 2)
+    assert cell.mean == pytest.approx(np.mean(values)) and cell.sd == pytest.approx(np.std(values, ddof=1))
+    assert math.isnan(runs_of("b", recs[:1]).miou().sd)  # one seed: no spread, not zero
+
+
+def test_identical_runs_differ_by_nothing():
+    recs = [record("source_only", s, [cm(30, 10), cm(20, 5), cm(10, 1), cm(40, 2)]) for s in range(3)]
+    d = paired_difference(runs_of("a", recs), runs_of("b", recs), reps=200)
+    assert (d.mean, d.low, d.high, d.p_improvement) == (0.0, 0.0, 0.0, 0.0) and not d.significant
+
+
+def test_a_method_better_on_every_scan_is_marked_and_a_noisy_one_is_not():
+    rng = np.random.default_rng(0)
+    base = [record("source_only", s, [cm(int(rng.integers(20, 40)), 10) for _ in range(8)]) for s in range(3)]
+    better = [record("lga", r["config"]["seed"], [cm(int(v["cm"][0][2]) + 8, 10) for v in r["per_scan"]]) for r in base]
+    noisy = [record("dropout", s, [cm(int(rng.integers(20, 40)), 10) for _ in range(8)]) for s in range(3)]
+    up = paired_difference(runs_of("lga", better), runs_of("base", base), reps=500)
+    assert up.mean > 0 and up.low > 0 and up.significant and up.p_improvement == 1.0
+    flat = paired_difference(runs_of("noise", noisy), runs_of("base", base), reps=500)
+    assert flat.low < 0 < flat.high and not flat.significant and 0 < flat.p_improvement < 1
+
+
+def test_the_difference_is_recomputed_from_summed_matrices_never_a_mean_of_per_scan_mious():
+    scans_a, scans_b = [cm(90, 10), cm(1, 9)], [cm(50, 50), cm(50, 50)]
+    a, b = runs_of("a", [record("lga", 0, scans_a)]), runs_of("b", [record("source_only", 0, scans_b)])
+    summed = 100 * float(
+        mean_iou(sum(scans_a, ConfusionMatrix()).matrix) - mean_iou(sum(scans_b, ConfusionMatrix()).matrix)
+    )
+    per_scan = 100 * (np.mean([mean_iou(c.matrix) for c in scans_a]) - np.mean([mean_iou(c.matrix) for c in scans_b]))
+    d = paired_difference(a, b, reps=50)
+    assert d.mean == pytest.approx(summed) and abs(summed - per_scan) > 1
+
+
+def test_the_bootstrap_is_reproducible_and_refuses_unpaired_scans():
+    base = [record("source_only", s, [cm(20 + s + k, 10) for k in range(6)]) for s in range(3)]
+    other = [record("lga", s, [cm(22 + k, 10) for k in range(6)]) for s in range(3)]
+    assert paired_difference(runs_of("a", other), runs_of("b", base)) == paired_difference(
+        runs_of("a", other), runs_of("b", base)
+    )
+    moved = [record("lga", 0, [cm(22, 10)] * 5)]
+    with pytest.raises(StfbenchError, match="different target scans"):
+        paired_difference(runs_of("a", moved), runs_of("b", base))
+    with pytest.raises(StfbenchError, match="share no seed"):
+        paired_difference(runs_of("a", [record("lga", 9, [cm(1, 1)] * 6)]), runs_of("b", base))
+
+
+def _study_runs(tmp_path, study="compare", better=("lga",), seeds=range(3)) -> Path:
+    runs = tmp_path / "runs"
+    for row in STUDIES[study].rows:
+        for s in seeds:
+            bonus = 6 if row.method in better and not row.sets else 0
+            write(runs, record(row.method, s, [cm(20 + bonus + k + s, 10) for k in range(6)], dict(row.sets)))
+    return runs
+
+
+def test_the_compare_table_keeps_published_rows_in_their_own_labelled_block(tmp_path):
+    runs = _study_runs(tmp_path)
+    (table,) = build("compare", runs, reps=200)
+    assert [line.label for line in table.lines] == [r.label for r in STUDIES["compare"].rows]
+    assert all(line.miou.n == 3 for line in table.lines) and table.seeds == (0, 1, 2)
+    text = render([table], "markdown")
+    measured, published = text.split("Reported by the paper, not measured here")
+    assert "Oracle" not in measured and "Oracle" in published and "Ours (lga)" in measured
+    lga = next(line for line in table.lines if line.label == "Ours (lga)")
+    assert lga.diff.significant and "▲" in next(r for r in measured.splitlines() if r.startswith("| Ours (lga)"))
+    assert "PolarMix: the per-class IoUs average 30.07, the paper states 26.6" in published
+
+
+def test_paper_notes_flag_only_rows_that_do_not_average_to_their_miou():
+    paper = json.loads((REPO / "results/paper/table1.json").read_text())
+    flagged = {n.split(":")[0] for n in paper_notes(paper)}
+    assert "Ours" not in flagged and "PolarMix" in flagged and "Source-only" in flagged
+    assert paper_notes(json.loads((REPO / "results/paper/table2.json").read_text())) == []  # six classes only
+
+
+def test_the_published_tables_hold_what_the_paper_prints():
+    t1 = json.loads((REPO / "results/paper/table1.json").read_text())
+    ours = next(r for r in t1["rows"] if r["label"] == "Ours")
+    assert ours["miou"] == 39.2 and ours["iou"]["car"] == 85.0 and ours["iou"]["traffic-sign"] == 40.7
+    t3 = json.loads((REPO / "results/paper/table3.json").read_text())
+    assert [r["label"] for r in t3["rows"]] == [r.label for r in STUDIES["components"].rows[1:]]
+    t4 = json.loads((REPO / "results/paper/table4.json").read_text())
+    assert next(r for r in t4["rows"] if r["label"] == "UniMix")["miou"] == 23.4
+
+
+def test_latex_bolds_the_best_and_underlines_the_second(tmp_path):
+    runs = _study_runs(tmp_path)
+    tex = render(build("compare", runs, reps=50), "latex")
+    lga = next(r for r in tex.splitlines() if r.startswith("Ours (lga)"))
+    assert r"\textbf{" in lga.split("&")[-2] and r"\toprule" in tex and r"\bottomrule" in tex
+    assert r"\underline{" in next(r for r in tex.splitlines() if r.startswith("Source-only")).split("&")[-2]
+
+
+def test_csv_and_json_keep_every_seed(tmp_path):
+    runs = _study_runs(tmp_path)
+    tables = build("weather", runs, reps=50)
+    rows = [r.split(",") for r in render(tables, "csv").splitlines()]
+    lga_all = next(r for r in rows if r[2] == "Ours (lga)" and r[4] == "all")
+    assert len(lga_all[8].split(";")) == 3 and lga_all[9] == "0;1;2" and float(lga_all[10]) > 0
+    data = json.loads(render(tables, "json"))
+    cell = data["tables"][0]["measured"][0]["cells"]["snow"]
+    assert cell["n"] == 3 and len(cell["values"]) == 3 and data["tables"][0]["reported_by_paper"] is None
+
+
+def test_a_table_over_records_of_different_schedules_is_refused(tmp_path):
+    runs = _study_runs(tmp_path, seeds=[0])
+    odd = dict(SCHEDULE, iterations=7)
+    write(runs, record("dropout", 1, [cm(20, 10)] * 6, schedule=odd))
+    with pytest.raises(StfbenchError, match="dropout seed 1"):
+        build("compare", runs)
+
+
+def test_rows_not_run_yet_are_listed_not_invented(tmp_path):
+    runs = tmp_path / "runs"
+    for s in range(2):
+        write(runs, record("source_only", s, [cm(20, 10)] * 4))
+    (table,) = build("compare", runs, reps=20)
+    assert [line.label for line in table.lines] == ["Source-only"] and "Ours (lga)" in table.missing
+    assert "Not run yet: Dropout" in render([table], "markdown")
+
+
+def test_table_cli_errors_name_the_folder(tmp_path, capsys):
+    assert main(["table", "compare", "--runs", str(tmp_path / "none")]) == 2
+    err = capsys.readouterr().err
+    assert "no complete records for study compare" in err and str(tmp_path / "none") in err
+
+
+def test_every_study_row_is_a_distinct_run_and_compare_covers_every_method():
+    for study in STUDIES.values():
+        variants = [variant_name(get_method(r.method), method_params(r.method, dict(r.sets))) for r in study.rows]
+        assert len(set(variants)) == len(variants), study.name
+        assert study.baseline in [r.label for r in study.rows]
+    assert {r.method for r in STUDIES["compare"].rows} == set(methods())
+    assert sum(r.method == "lga" for r in STUDIES["components"].rows) == 7
+    assert set(TABLES) == {"compare", "weather", "ablation", "synlidar"}
+
+
+def test_noxfile_has_a_session_per_registered_method():
+    tree = ast.parse((REPO / "noxfile.py").read_text())
+    fn = next(n for n in tree.body if isinstance(n, ast.FunctionDef) and n.name == "registered_methods")
+    scope = {"ROOT": REPO}
+    exec(compile(ast.Module([fn], []), "noxfile.py", "exec"), scope)
+    assert sorted(scope["registered_methods"]()) == sorted(methods())
+
+
+TINY = presets.Preset("tiny", "unit tests", 4, 4, 1, batch_size=2, iterations=4, checkpoint_every=4,
+                      backbone_params={"width": 256, "channels": 4})  # fmt: skip
+
+
+def test_regress_reproduces_exactly_and_names_the_method_and_metric_that_moved(tmp_path, monkeypatch):
+    monkeypatch.setitem(presets.PRESETS, "tiny", TINY)
+    monkeypatch.setenv("STFBENCH_CACHE", str(tmp_path / "cache"))
+    monkeypatch.chdir(tmp_path)
+    records = tmp_path / "regress"
+    (path,) = regress.update(records, preset="tiny", names=["source_only"])
+    outcomes = regress.check(records)
+    mine = [o for o in outcomes if o.variant == "source_only"]
+    assert len(mine) == 1 and mine[0].ok and mine[0].exact
+    missing = {o.variant for o in outcomes if not o.ok}
+    assert missing == set(methods()) - {"source_only"}  # every registered method must have a record
+    rec = json.loads(path.read_text())
+    rec["metrics"]["semantickitti"]["all"]["miou"] += 0.001
+    path.write_text(json.dumps(rec))
+    (moved,) = [o for o in regress.check(records) if o.variant == "source_only"]
+    assert any(p.startswith("semantickitti all mIoU") for p in moved.problems)
+
+
+def test_regress_compare_allows_a_tolerance_only_off_platform():
+    old = {"config_hash": "h", "metrics": {"semantickitti": {"all": {"miou": 0.100, "iou": {"car": 0.1}}}},
+           "confusion": {}, "per_scan": [], "source_val": None, "training": {"curve": []}}  # fmt: skip
+    new = json.loads(json.dumps(old))
+    new["metrics"]["semantickitti"]["all"]["miou"] = 0.105
+    assert regress.compare(old, new, exact=False) == []
+    assert regress.compare(old, new, exact=True) == ["semantickitti all mIoU 10.0000 -> 10.5000"]
+    new["metrics"]["semantickitti"]["all"]["miou"] = 0.2
+    assert regress.compare(old, new, exact=False)
+
+
+def test_the_committed_regression_records_cover_every_method():
+    found = {json.loads(p.read_text())["config"]["method"] for p in (REPO / "results/regress").rglob("seed*.json")}
+    assert found == set(methods())
