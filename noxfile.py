@@ -89,16 +89,17 @@ def bench(session: nox.Session) -> None:
         "--benchmark-json=results/bench.json",
         *session.posargs,
     )
+    run(session, "stfbench", "bench-report", "results/bench.json", "--out", "results/bench.md")
 
 
 @nox.session(python=False)
 def main(session: nox.Session) -> None:
-    """The default comparison: every registered method, seeds 0-2, quick preset, synthetic KITTI -> STF.
+    """The default comparison: every registered method, seeds 0-2, quick preset, synthetic KITTI -> STF;
+    prints the Table I and per-weather tables and writes them under results/tables/quick.
 
-    ``nox -s main -- --preset ci`` passes options through to ``stfbench run``.
+    ``nox -s main -- --preset ci`` passes options through to ``stfbench study``.
     """
-    run(session, "stfbench", "run", "--method", "all", "--seeds", "0", "1", "2", "--preset", "quick", "--jobs", "2",
-        *session.posargs)  # fmt: skip
+    run(session, "stfbench", "study", "compare", "--seeds", "0", "1", "2", "--preset", "quick", *session.posargs)
 
 
 @nox.session(python=False)

@@ -256,3 +256,20 @@ def test_regress_compare_allows_a_tolerance_only_off_platform():
 def test_the_committed_regression_records_cover_every_method():
     found = {json.loads(p.read_text())["config"]["method"] for p in (REPO / "results/regress").rglob("seed*.json")}
     assert found == set(methods())
+
+
+def test_study_runs_what_is_missing_then_writes_tables_and_figures(tmp_path, monkeypatch, capsys):
+    monkeypatch.setitem(presets.PRESETS, "tiny", TINY)
+    monkeypatch.setenv("STFBENCH_CACHE", str(tmp_path / "cache"))
+    monkeypatch.chdir(tmp_path)
+    args = ["study", "compare", "--preset", "tiny", "--seeds", "0", "1", "--jobs", "1", "--runs", "runs"]
+    assert main(args) == 0
+    out = capsys.readouterr().out
+    assert "| Ours (lga)" in out and "mIoU by weather" in out and "Reported by the paper" not in out
+    for ext in ("md", "tex", "csv", "json"):
+        assert (tmp_path / f"results/tables/tiny/compare.{ext}").stat().st_size > 0
+        assert (tmp_path / f"results/tables/tiny/weather.{ext}").stat().st_size > 0
+    assert (tmp_path / "results/figures/tiny/compare_classes.png").stat().st_size > 0
+    assert "Reported by the paper" in (tmp_path / "results/tables/tiny/compare.md").read_text()
+    assert main(args) == 0  # the second time every record is reused
+    assert capsys.readouterr().out.count("reused ") == 2 * len(STUDIES["compare"].rows)

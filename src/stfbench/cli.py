@@ -204,13 +204,18 @@ def _study(args: argparse.Namespace) -> int:
     names = [n for n in TABLES if n in names or (n == "weather" and "compare" in names)]
     tables = {name: build(name, Path(args.runs), args.preset, args.protocol) for name in names}
     for name, group in tables.items():
-        for path in write_all(name, group, Path(args.tables)):
+        for path in write_all(name, group, Path(args.tables or f"results/tables/{args.preset}")):
             print(f"wrote {path}")
     if not args.no_figures:
         from .figures import study_figures
 
-        for path in study_figures(tables, Path(args.figures)):
+        for path in study_figures(tables, Path(args.figures or f"results/figures/{args.preset}")):
             print(f"wrote {path}")
+    from .tables import render
+
+    for table in (t for group in tables.values() for t in group):  # the measured block; the files hold all
+        print()
+        print(render([table], "markdown").split("\n*Reported by the paper")[0].rstrip())
     return 1 if failed else 0
 
 
@@ -256,6 +261,15 @@ def _regress(args: argparse.Namespace) -> int:
     bad = [o for o in outcomes if not o.ok]
     print(f"{len(outcomes) - len(bad)} of {len(outcomes)} regression records reproduce")
     return 1 if bad else 0
+
+
+def _bench_report(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from .benchreport import write
+
+    print(f"wrote {write(Path(args.json), Path(args.out))}")
+    return 0
 
 
 def _methods(args: argparse.Namespace) -> int:
@@ -385,8 +399,8 @@ def build_parser() -> argparse.ArgumentParser:
     study.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2, 3, 4])
     study.add_argument("--jobs", type=int, default=2, help="runs in parallel (default 2)")
     study.add_argument("--runs", default="results/runs", help="records folder (default results/runs)")
-    study.add_argument("--tables", default="results/tables", help="where the tables go (default results/tables)")
-    study.add_argument("--figures", default="results/figures", help="where the figures go (default results/figures)")
+    study.add_argument("--tables", help="where the tables go (default results/tables/PRESET)")
+    study.add_argument("--figures", help="where the figures go (default results/figures/PRESET)")
     study.add_argument("--no-figures", action="store_true", help="write the tables only")
     study.add_argument("--protocol", default="semantickitti", choices=("semantickitti", "mmdet3d", "pointdr"))
     study.add_argument("--force", action="store_true", help="rerun even where a complete record exists")
@@ -414,6 +428,11 @@ def build_parser() -> argparse.ArgumentParser:
     regress.add_argument("--update", action="store_true", help="rewrite the records of every registered method")
     regress.add_argument("--jobs", type=int, default=2, help="runs in parallel (default 2)")
     regress.set_defaults(func=_regress)
+
+    bench = commands.add_parser("bench-report", help="results/bench.md from pytest-benchmark's JSON, targets beside")
+    bench.add_argument("json", nargs="?", default="results/bench.json")
+    bench.add_argument("--out", default="results/bench.md")
+    bench.set_defaults(func=_bench_report)
 
     commands.add_parser("methods", help="list the registered methods and their parameters").set_defaults(func=_methods)
     commands.add_parser("backbones", help="list the backbones and their parameters").set_defaults(func=_backbones)

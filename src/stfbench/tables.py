@@ -55,13 +55,23 @@ class Table:
     columns: tuple[str, ...]
     headers: tuple[str, ...]
     lines: list[Line]
-    baseline: str
+    study: Study
     preset: str
     protocol: str
-    source: str
-    target: str
     paper: dict[str, Any] | None = None
     missing: list[str] = field(default_factory=list)
+
+    @property
+    def baseline(self) -> str:
+        return self.study.baseline
+
+    @property
+    def source(self) -> str:
+        return self.study.source
+
+    @property
+    def target(self) -> str:
+        return self.study.target
 
     @property
     def seeds(self) -> tuple[int, ...]:
@@ -132,22 +142,8 @@ def build(
             iou = r.class_iou(ALL, protocol)
             lines.append(Line(r.label, r.variant, {c: iou[c] for c in study.columns}, r.miou(ALL, protocol), diff))
         headers = tuple(_SHORT[c] for c in study.columns)
-        tables.append(
-            Table(
-                study.name,
-                study.title,
-                study.columns,
-                headers,
-                lines,
-                study.baseline,
-                preset,
-                protocol,
-                study.source,
-                study.target,
-                _paper(study),
-                missing,
-            )
-        )
+        tables.append(Table(study.name, study.title, study.columns, headers, lines, study, preset, protocol,
+                            paper=_paper(study), missing=missing))  # fmt: skip
     return tables
 
 
@@ -158,20 +154,9 @@ def _weather_table(study, runs, base, missing, preset, protocol, reps) -> Table:
         cells = {w: r.miou(w, protocol) for w in columns}
         marks = {} if base is None or r is base else {w: paired_difference(r, base, w, protocol, reps) for w in columns}
         lines.append(Line(r.label, r.variant, cells, cells[ALL], marks.get(ALL), marks))
-    return Table(
-        "weather",
-        "mIoU by weather: " + study.title.split(" (")[0],
-        columns,
-        tuple(_WEATHER_HEAD[w] for w in columns),
-        lines,
-        study.baseline,
-        preset,
-        protocol,
-        study.source,
-        study.target,
-        None,
-        missing,
-    )
+    title = "mIoU by weather: " + study.title.split(" (")[0]
+    headers = tuple(_WEATHER_HEAD[w] for w in columns)
+    return Table("weather", title, columns, headers, lines, study, preset, protocol, missing=missing)
 
 
 def _paper(study: Study) -> dict[str, Any] | None:

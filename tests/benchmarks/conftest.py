@@ -1,4 +1,9 @@
-"""Benchmarks record their target (from the issues) in ``extra_info``; timing never fails a test."""
+"""Benchmarks record their target (from the issues) in ``extra_info``; timing never fails a test.
+
+``stfbench bench-report`` turns ``results/bench.json`` into ``results/bench.md``, each figure next to
+its target: an absolute time (``target_s``), or a ratio to another benchmark of the same run
+(``compare_to``, ``target_ratio``), measured side by side.
+"""
 
 from __future__ import annotations
 
@@ -7,11 +12,14 @@ import pytest
 
 @pytest.fixture
 def target(benchmark):
-    """``target(seconds, what)``: note the target next to the measured time in the JSON report."""
+    """``target(seconds, what, compare_to=None, ratio=None)``: note the target in the JSON report."""
 
-    def note(seconds: float | None, what: str) -> None:
+    def note(seconds: float | None, what: str, compare_to: str | None = None, ratio: float | None = None) -> None:
         if seconds is not None:
             benchmark.extra_info["target_s"] = seconds
+        if compare_to is not None:
+            benchmark.extra_info["compare_to"] = compare_to
+            benchmark.extra_info["target_ratio"] = ratio
         benchmark.extra_info["target"] = what
 
     return note

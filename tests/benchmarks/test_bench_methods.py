@@ -49,7 +49,8 @@ def _step(name, batch):
 @pytest.mark.parametrize("name", ["source_only", "lidarweather", "lga"])
 def test_training_step_per_method(benchmark, target, batch, name):
     if name == "lga":
-        target(None, "one lga step at most 1.15 x one lidarweather (learned) step")
+        target(None, "one lga step at most 1.15 x one lidarweather (learned) step",
+               "test_training_step_per_method[lidarweather]", 1.15)  # fmt: skip
     one, _ = _step(name, batch)
     one()
     benchmark.pedantic(one, rounds=3, iterations=1)
@@ -57,7 +58,8 @@ def test_training_step_per_method(benchmark, target, batch, name):
 
 @pytest.mark.parametrize("name", sorted(methods()))
 def test_deployed_inference_is_the_same_for_every_method(benchmark, target, batch, name):
-    target(None, "inference time of the deployed model equal to source_only's")
+    target(None, "inference time of the deployed model equal to source_only's (within 10 % timing noise)",
+           "test_deployed_inference_is_the_same_for_every_method[source_only]", 1.1)  # fmt: skip
     _, backbone = _step(name, batch)
     model = backbone.eval()
     preds = benchmark.pedantic(lambda: model.predict(batch[:1]), rounds=3, iterations=1)

@@ -1,36 +1,54 @@
-"""Adapter cues (local-window KNN + statistics) against the exact global KNN (scipy cKDTree), measured
-side by side on one 120k-point KITTI-like scan, W = 256, K = 16, one thread."""
+"""Adapter cues against the exact global KNN (scipy cKDTree), measured side by side on one 120k-point
+KITTI-like scan, W = 256, K = 16, one thread.
+
+Two readings of the issue's target are measured. ``lga`` computes its cues as the paper describes:
+voxel-wise mean pooling (0.2 m), then the local-window KNN and the statistics among the pooled points;
+that is the adapter's real cost on a 120k-point scan. The window KNN on the raw 120k points is measured
+too, so its own speed against cKDTree is not hidden.
+"""
 
 from __future__ import annotations
 
-import time
-
 import pytest
 import torch
+from stfbench_methods.lga import Params, geometry
 
 from stfbench.neighbours import global_knn, local_statistics, recall, window_knn
+from stfbench.scan import Scan
 from stfbench.synth.worlds import simulate
+
+REFERENCE = "test_global_knn_ckdtree"
 
 
 @pytest.fixture(scope="module")
-def scan_xyz():
-    return simulate("semantickitti", 0, 0)[0].points[:, :3].copy()
+def points():
+    return simulate("semantickitti", 0, 0)[0].points.copy()
 
 
-def test_window_knn_cues_against_global_knn(benchmark, target, scan_xyz):
+def test_global_knn_ckdtree(benchmark, target, points):
     torch.set_num_threads(1)
-    target(None, "adapter cues (KNN + statistics), W=256 K=16, no slower than cKDTree's exact KNN")
-    t = time.perf_counter()
-    exact = global_knn(scan_xyz, 16)
-    kd_seconds = time.perf_counter() - t
+    target(None, "the reference: exact global KNN, K=16, cKDTree, one thread")
+    benchmark.pedantic(lambda: global_knn(points[:, :3], 16), rounds=3, iterations=1)
+    assert len(points) > 100_000
+
+
+def test_adapter_cues_as_lga_computes_them(benchmark, target, points):
+    torch.set_num_threads(1)
+    target(None, "adapter cues (KNN + statistics), W=256 K=16, no slower than cKDTree", REFERENCE, 1.0)
+    scan = Scan(points)
+    cues = benchmark.pedantic(lambda: geometry(scan, Params(), None, "cpu"), rounds=3, iterations=1)
+    assert cues.s.shape == (len(points),)
+
+
+def test_window_knn_cues_on_raw_points(benchmark, target, points):
+    torch.set_num_threads(1)
+    target(None, "for information: the window KNN + statistics on all 120k raw points", REFERENCE, 1.0)
+    xyz = points[:, :3]
 
     def cues():
-        nbr = window_knn(scan_xyz, 16, 256)
-        return nbr, local_statistics(scan_xyz, nbr)
+        nbr = window_knn(xyz, 16, 256)
+        return nbr, local_statistics(xyz, nbr)
 
     nbr, _ = benchmark.pedantic(cues, rounds=3, iterations=1)
-    benchmark.extra_info["ckdtree_s"] = kd_seconds
-    benchmark.extra_info["recall"] = recall(nbr, exact)
-    if benchmark.stats:
-        benchmark.extra_info["ratio_to_ckdtree"] = benchmark.stats.stats.mean / kd_seconds
-    assert len(scan_xyz) > 100_000
+    benchmark.extra_info["recall"] = recall(nbr, global_knn(xyz, 16))
+    assert benchmark.extra_info["recall"] > 0.5

@@ -1,0 +1,50 @@
+"""The committed results are what the committed records give: tables regenerate byte for byte, the
+README shows exactly those tables, and the study used one schedule for every run."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from stfbench.methods import methods
+from stfbench.studies import STUDIES, TABLES
+from stfbench.tables import build, render
+
+REPO = Path(__file__).resolve().parents[1]
+RUNS = REPO / "results" / "runs"
+TABLES_DIR = REPO / "results" / "tables" / "cpu"
+
+
+@pytest.fixture(scope="module")
+def regenerated():
+    return {name: build(name, RUNS, "cpu") for name in TABLES}
+
+
+@pytest.mark.parametrize("name", list(TABLES))
+def test_committed_tables_regenerate_from_the_committed_records(regenerated, name):
+    for fmt, ext in (("markdown", "md"), ("latex", "tex"), ("csv", "csv"), ("json", "json")):
+        assert (TABLES_DIR / f"{name}.{ext}").read_text() == render(regenerated[name], fmt), f"{name}.{ext}"
+
+
+def test_the_readme_shows_the_committed_main_and_weather_tables(regenerated):
+    readme = (REPO / "README.md").read_text()
+    for name in ("compare", "weather"):
+        measured = render(regenerated[name], "markdown").split("\n*Reported by the paper")[0].rstrip()
+        assert measured in readme, f"README's {name} table differs from results/tables/cpu/{name}.md"
+
+
+def test_the_cpu_study_covers_every_method_with_five_seeds_and_every_ablation_row(regenerated):
+    (compare,) = regenerated["compare"]
+    assert {line.variant.split("[")[0] for line in compare.lines} == set(methods()) and not compare.missing
+    assert all(line.miou.seeds == (0, 1, 2, 3, 4) for line in compare.lines)
+    for table in regenerated["ablation"] + regenerated["synlidar"]:
+        assert not table.missing and all(line.miou.n >= 3 for line in table.lines), table.name
+    assert len(regenerated["ablation"][1].lines) == len(STUDIES["components"].rows)
+
+
+def test_every_committed_record_is_complete_and_from_a_committed_commit():
+    records = [json.loads(p.read_text()) for p in RUNS.rglob("seed*.json")]
+    assert records and all(r["status"] == "complete" and r["config"]["preset"] == "cpu" for r in records)
+    assert all(len(r["environment"]["git_commit"].split("+")[0]) == 40 for r in records)
