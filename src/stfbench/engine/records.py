@@ -62,13 +62,8 @@ def git_commit() -> str | None:
     here = Path(__file__).resolve().parent
     try:
         out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True, timeout=5)
-        dirty = subprocess.run(
-            ["git", "status", "--porcelain", "--untracked-files=no"],
-            cwd=here,
-            capture_output=True,
-            text=True,
-            timeout=5,
-        )  # fmt: skip  (logs beside a run do not change its code)
+        status = ["git", "status", "--porcelain", "--untracked-files=no"]  # untracked logs do not change the code
+        dirty = subprocess.run(status, cwd=here, capture_output=True, text=True, timeout=5)
     except (OSError, subprocess.SubprocessError):
         return None
     if out.returncode:
@@ -84,6 +79,8 @@ def environment(device: str, threads: int) -> dict[str, Any]:
         "numpy": np.__version__,
         "platform": platform.platform(),
         "processor": platform.processor() or platform.machine(),
+        "machine": platform.machine(),
+        "cpu_capability": torch.backends.cpu.get_cpu_capability(),  # the kernels torch dispatches to
         "device": device,
         "threads": threads,
         "git_commit": git_commit(),

@@ -6,7 +6,8 @@ folder and compares the new record with the committed one: every confusion matri
 weather, per scan, held-out source) and every IoU under every protocol.
 
 On CPU, runs are deterministic (fixed threads, deterministic algorithms, seeded streams), so where
-torch, numpy, the platform and the processor are those the record was made with the check is exact:
+torch, numpy, the machine architecture, torch's CPU capability (AVX2, AVX512, ...) and the thread count
+are those the record was made with, the check is exact:
 any difference is a regression. Elsewhere floating-point results may legitimately differ, and the check
 allows ``TOLERANCE`` percentage points on each mIoU and ignores the matrices; it says which mode it
 used. ``update`` rewrites the committed records after an intended change.
@@ -25,7 +26,8 @@ from ..errors import StfbenchError
 from .records import environment, load_record, write_record
 
 TOLERANCE = 1.0  # mIoU percentage points, where the platform differs from the record's
-_PLATFORM_KEYS = ("torch", "numpy", "platform", "processor", "threads", "device")
+#: what decides floating-point results: library versions, the kernels torch dispatches to, threads
+_PLATFORM_KEYS = ("torch", "numpy", "machine", "cpu_capability", "threads", "device")
 
 
 @dataclass
