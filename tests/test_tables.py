@@ -5,6 +5,7 @@ from __future__ import annotations
 import ast
 import json
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -122,10 +123,11 @@ def test_the_bootstrap_is_reproducible_and_refuses_unpaired_scans():
 
 
 def _study_runs(tmp_path, study="compare", better=("lga",), seeds=range(3)) -> Path:
+    """Records of every row; the methods in ``better`` gain 6, 4, 2 ... correct points per class and scan."""
     runs = tmp_path / "runs"
     for row in STUDIES[study].rows:
         for s in seeds:
-            bonus = 6 if row.method in better and not row.sets else 0
+            bonus = 6 - 2 * better.index(row.method) if row.method in better and not row.sets else 0
             write(runs, record(row.method, s, [cm(20 + bonus + k + s, 10) for k in range(6)], dict(row.sets)))
     return runs
 
@@ -143,11 +145,28 @@ def test_the_compare_table_keeps_published_rows_in_their_own_labelled_block(tmp_
     assert "PolarMix: the per-class IoUs average 30.07, the paper states 26.6" in published
 
 
+def test_the_papers_ordering_is_judged_by_adjacent_paired_differences(tmp_path):
+    from stfbench.tables import ordering_text, ordering_verdict
+
+    (reproduced,) = build("compare", _study_runs(tmp_path / "a", better=("lga", "lidarweather", "dropout")), reps=200)
+    assert [(hi, lo) for hi, lo, _ in reproduced.ordering] == [
+        ("Ours (lga)", "LiDARWeather"), ("LiDARWeather", "Dropout"), ("Dropout", "Source-only")]  # fmt: skip
+    assert ordering_verdict(reproduced) == "reproduces"
+    assert "Ours (lga) > LiDARWeather > Dropout > Source-only: **reproduces**" in ordering_text(reproduced)
+    (reversed_,) = build("compare", _study_runs(tmp_path / "b", better=("dropout", "lidarweather")), reps=200)
+    assert ordering_verdict(reversed_) == "does not reproduce"
+    (flat,) = build("compare", _study_runs(tmp_path / "c", better=("lga",)), reps=200)
+    flat.ordering[1:] = [(hi, lo, replace(d, mean=0.1, low=-0.5)) for hi, lo, d in flat.ordering[1:]]
+    assert ordering_verdict(flat) == "same order, not resolved"
+
+
 def test_paper_notes_flag_only_rows_that_do_not_average_to_their_miou():
     paper = json.loads((REPO / "results/paper/table1.json").read_text())
     flagged = {n.split(":")[0] for n in paper_notes(paper)}
     assert "Ours" not in flagged and "PolarMix" in flagged and "Source-only" in flagged
     assert paper_notes(json.loads((REPO / "results/paper/table2.json").read_text())) == []  # six classes only
+    t4 = json.loads((REPO / "results/paper/table4.json").read_text())
+    assert (len(paper_notes(paper)), len(paper_notes(t4))) == (9, 5)  # as the README says
 
 
 def test_the_published_tables_hold_what_the_paper_prints():

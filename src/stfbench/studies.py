@@ -45,6 +45,7 @@ class Study:
     columns: tuple[str, ...]  # class names shown per row (mIoU always averages all 19)
     paper: str  # the file under results/paper/
     target: str = "synthetic-stf"
+    ordering: tuple[str, ...] = ()  # row labels in the order the paper's numbers rank them, best first
 
     def row(self, label: str) -> Row:
         for r in self.rows:
@@ -64,6 +65,10 @@ COMPARISON = (
 )
 
 
+#: The ordering the paper's Tables I and IV report (39.2 > 35.8 > 25.7 > 24.4; 22.1 > 19.6 > 15.2 > 15.0).
+ORDERING = ("Ours (lga)", "LiDARWeather", "Dropout", "Source-only")
+
+
 def _cld(c: bool, local: bool, drop: bool) -> Row:
     sets = {k: "false" for k, on in (("circular", c), ("local", local), ("drop", drop)) if not on}
     mark = lambda on: "✓" if on else "✗"  # noqa: E731
@@ -75,7 +80,7 @@ STUDIES: Mapping[str, Study] = {
     s.name: s
     for s in (
         Study("compare", "Synthetic KITTI-like -> STF-like (Table I layout)", "synthetic-kitti",
-              COMPARISON, "Source-only", CLASS_NAMES, "table1"),
+              COMPARISON, "Source-only", CLASS_NAMES, "table1", ordering=ORDERING),
         Study("wk", "Window W and neighbours K of the adapter (Table II layout)", "synthetic-kitti", (
             Row("LiDARWeather", "lidarweather", paper="LiDARWeather"),
             Row("Ours (W=256, K=8)", "lga", {"k": "8"}, paper="Ours (W=256, K=8)"),
@@ -90,7 +95,7 @@ STUDIES: Mapping[str, Study] = {
             _cld(True, False, True), _cld(False, True, True), _cld(False, False, True), _cld(True, True, True),
         ), "LiDARWeather", THINGS6, "table3"),
         Study("synlidar", "Synthetic SynLiDAR-like -> STF-like (Table IV layout)", "synthetic-synlidar",
-              COMPARISON, "Source-only", CLASS_NAMES, "table4"),
+              COMPARISON, "Source-only", CLASS_NAMES, "table4", ordering=ORDERING),
     )
 }  # fmt: skip
 

@@ -20,6 +20,7 @@ import io
 import json
 import math
 from dataclasses import dataclass, field
+from itertools import pairwise
 from pathlib import Path
 from typing import Any
 
@@ -60,6 +61,7 @@ class Table:
     protocol: str
     paper: dict[str, Any] | None = None
     missing: list[str] = field(default_factory=list)
+    ordering: list[tuple[str, str, Difference]] = field(default_factory=list)  # (higher, lower, higher - lower)
 
     @property
     def baseline(self) -> str:
@@ -142,8 +144,12 @@ def build(
             iou = r.class_iou(ALL, protocol)
             lines.append(Line(r.label, r.variant, {c: iou[c] for c in study.columns}, r.miou(ALL, protocol), diff))
         headers = tuple(_SHORT[c] for c in study.columns)
+        by_label = {r.label: r for r in runs}
+        pairs = pairwise(study.ordering)  # adjacent rows of the paper's ranking
+        ordering = [(hi, lo, paired_difference(by_label[hi], by_label[lo], ALL, protocol, reps))
+                    for hi, lo in pairs if hi in by_label and lo in by_label]  # fmt: skip
         tables.append(Table(study.name, study.title, study.columns, headers, lines, study, preset, protocol,
-                            paper=_paper(study), missing=missing))  # fmt: skip
+                            paper=_paper(study), missing=missing, ordering=ordering))  # fmt: skip
     return tables
 
 
@@ -191,7 +197,7 @@ def _diff(d: Difference | None) -> tuple[str, str]:
     if math.isnan(d.mean):
         return "-", ""
     mark = (" ▲" if d.low > 0 else " ▼") if d.significant else ""
-    return f"{d.mean:+.1f} [{d.low:+.1f}, {d.high:+.1f}]{mark}", f"{d.p_improvement:.2f}"
+    return f"{d.mean:+.2f} [{d.low:+.2f}, {d.high:+.2f}]{mark}", f"{d.p_improvement:.2f}"
 
 
 def _caption(t: Table) -> str:
@@ -219,10 +225,31 @@ def markdown(tables: list[Table]) -> str:
         out.append(tabulate(rows, headers=head, tablefmt="github", disable_numparse=True))
         if t.missing:
             out.append(f"\nNot run yet: {', '.join(t.missing)}.")
+        if t.ordering:
+            out.append("\n" + ordering_text(t))
         if t.paper:
             out.append("\n" + _paper_markdown(t))
         out.append("")
     return "\n".join(out).rstrip() + "\n"
+
+
+def ordering_verdict(t: Table) -> str:
+    """``reproduces`` (every adjacent pair of the paper's ranking higher, its interval above zero),
+    ``same order, not resolved`` (means in the paper's order, some interval includes zero), or
+    ``does not reproduce`` (some pair reversed in the means)."""
+    if any(d.mean <= 0 for _, _, d in t.ordering):
+        return "does not reproduce"
+    return "reproduces" if all(d.low > 0 for _, _, d in t.ordering) else "same order, not resolved"
+
+
+def ordering_text(t: Table) -> str:
+    chain = " > ".join([t.ordering[0][0], *[lo for _, lo, _ in t.ordering]])
+    pairs = "; ".join(f"{hi} − {lo}: {d.mean:+.2f} [{d.low:+.2f}, {d.high:+.2f}], P(>0) {d.p_improvement:.2f}"
+                      for hi, lo, d in t.ordering)  # fmt: skip
+    return (
+        f"The paper's ordering {chain}: **{ordering_verdict(t)}** here (paired differences of adjacent "
+        f"rows, 95 % bootstrap intervals: {pairs})."
+    )
 
 
 def _mark(d: Difference | None) -> str:
@@ -274,7 +301,7 @@ def latex(tables: list[Table]) -> str:
                     v += rf"{{\scriptsize$\pm${cell.sd:.1f}}}"
                 cells.append(v)
             d = line.diff
-            delta = "--" if d is None else f"{d.mean:+.1f} [{d.low:+.1f}, {d.high:+.1f}]" + ("$^*$" * d.significant)
+            delta = "--" if d is None else f"{d.mean:+.2f} [{d.low:+.2f}, {d.high:+.2f}]" + ("$^*$" * d.significant)
             body.append(" & ".join([_tex(line.label), *cells, delta]) + r" \\")
         paper = []
         if t.paper:
@@ -377,6 +404,12 @@ def as_json(tables: list[Table]) -> dict[str, Any]:
                     }
                     for ln in t.lines
                 ],
+                "paper_ordering": {
+                    "verdict": ordering_verdict(t),
+                    "pairs": [{"higher": hi, "lower": lo, "difference": diff(d)} for hi, lo, d in t.ordering],
+                }
+                if t.ordering
+                else None,
                 "reported_by_paper": t.paper,
                 "paper_notes": paper_notes(t.paper) if t.paper else [],
             }
