@@ -200,8 +200,18 @@ def _diff(d: Difference | None) -> tuple[str, str]:
     return f"{d.mean:+.2f} [{d.low:+.2f}, {d.high:+.2f}]{mark}", f"{d.p_improvement:.2f}"
 
 
+def _seeds(t: Table) -> str:
+    """``0, 1, 2, 3, 4`` or, where rows ran different seeds, which rows ran which."""
+    groups: dict[tuple[int, ...], list[str]] = {}
+    for line in t.lines:
+        groups.setdefault(line.miou.seeds, []).append(line.label)
+    if len(groups) == 1:
+        return ", ".join(map(str, t.seeds))
+    return "; ".join(f"{', '.join(labels)}: {', '.join(map(str, seeds))}" for seeds, labels in groups.items())
+
+
 def _caption(t: Table) -> str:
-    seeds = ", ".join(map(str, t.seeds))
+    seeds = _seeds(t)
     return (
         f"{t.title}. Measured here: {t.source} -> {t.target}, preset `{t.preset}`, seeds {seeds} "
         f"(mean ± sample sd over seeds; no best-of-seeds), {t.protocol} protocol, IoU in %. "
