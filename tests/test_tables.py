@@ -174,7 +174,7 @@ def test_the_published_tables_hold_what_the_paper_prints():
     ours = next(r for r in t1["rows"] if r["label"] == "Ours")
     assert ours["miou"] == 39.2 and ours["iou"]["car"] == 85.0 and ours["iou"]["traffic-sign"] == 40.7
     t3 = json.loads((REPO / "results/paper/table3.json").read_text())
-    assert [r["label"] for r in t3["rows"]] == [r.label for r in STUDIES["components"].rows[1:]]
+    assert [r["label"] for r in t3["rows"]] == [r.label for r in STUDIES["components"].rows if r.paper]
     t4 = json.loads((REPO / "results/paper/table4.json").read_text())
     assert next(r for r in t4["rows"] if r["label"] == "UniMix")["miou"] == 23.4
 
@@ -227,7 +227,7 @@ def test_every_study_row_is_a_distinct_run_and_compare_covers_every_method():
         assert len(set(variants)) == len(variants), study.name
         assert study.baseline in [r.label for r in study.rows]
     assert {r.method for r in STUDIES["compare"].rows} == set(methods())
-    assert sum(r.method == "lga" for r in STUDIES["components"].rows) == 7
+    assert sum(r.method == "lga" and r.paper is not None for r in STUDIES["components"].rows) == 7
     assert set(TABLES) == {"compare", "weather", "ablation", "synlidar"}
 
 

@@ -13,7 +13,9 @@ study          rows                                        source               
 The target is always the STF-like val split. ``compare`` and ``synlidar`` measure differences against
 ``source_only``, the ablations against ``lidarweather`` (the pipeline the adapter is added to). Table
 III has no row with all three components off; its seven rows are the ones below, and
-:mod:`stfbench_methods.lga` defines what each combination computes.
+:mod:`stfbench_methods.lga` defines what each combination computes. ``components`` adds one
+diagnostic row the paper does not have: lga's loss (class weights and entropy term, eqs. 4-7) on
+the SJ branch with no cues (``kappa=0``) and no drop, which separates the loss from the adapter.
 """
 
 from __future__ import annotations
@@ -91,6 +93,7 @@ STUDIES: Mapping[str, Study] = {
         Study("components", "Components: circular padding C, local window L, Drop (Table III layout)",
               "synthetic-kitti", (
             Row("LiDARWeather", "lidarweather"),
+            Row("SJ + lga's loss only (not in the paper)", "lga", {"drop": "false", "kappa": "0"}),
             _cld(True, False, False), _cld(False, True, False), _cld(True, True, False),
             _cld(True, False, True), _cld(False, True, True), _cld(False, False, True), _cld(True, True, True),
         ), "LiDARWeather", THINGS6, "table3"),
