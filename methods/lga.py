@@ -158,8 +158,8 @@ def weighted_ce(out, labels, weights, point_weight=None):
 
 
 def mean_entropy(out):
-    p = torch.softmax(out.logits[out.train_mask], dim=1)
-    return -(p * torch.log(p.clamp_min(1e-12))).sum(1).mean() if len(p) else out.logits.sum() * 0.0
+    logits = out.logits[out.train_mask]
+    return P.softmax_entropy(logits).mean() if len(logits) else out.logits.sum() * 0.0
 
 
 class LGA(Method):

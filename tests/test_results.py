@@ -48,3 +48,14 @@ def test_every_committed_record_is_complete_and_from_a_committed_commit():
     records = [json.loads(p.read_text()) for p in RUNS.rglob("seed*.json")]
     assert records and all(r["status"] == "complete" and r["config"]["preset"] == "cpu" for r in records)
     assert all(len(r["environment"]["git_commit"].split("+")[0]) == 40 for r in records)
+
+
+def test_every_interval_the_readme_quotes_is_in_a_committed_table(regenerated):
+    """The README's prose quotes differences like ``+2.39 [+1.21, +3.46]``; each must be measured."""
+    import re
+
+    readme = (REPO / "README.md").read_text()
+    prose = readme[readme.index("**What reproduces and what does not") :]
+    quoted = re.findall(r"[+-]\d+\.\d\d \[[+-]\d+\.\d\d, [+-]\d+\.\d\d\]", prose)
+    tables = "".join(render(group, "markdown") for group in regenerated.values())
+    assert quoted and [q for q in quoted if q not in tables] == []

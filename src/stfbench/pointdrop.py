@@ -40,11 +40,16 @@ def regions(xyz: np.ndarray, size: float) -> tuple[np.ndarray, np.ndarray]:
     return index, counts
 
 
+def softmax_entropy(logits: torch.Tensor) -> torch.Tensor:
+    """Per-point softmax entropy ``-sum_c p_c log p_c`` (differentiable)."""
+    p = torch.softmax(logits, dim=1)
+    return -(p * torch.log(p.clamp_min(1e-12))).sum(1)
+
+
 def entropy(logits: torch.Tensor) -> torch.Tensor:
-    """Per-point softmax entropy (no gradient)."""
+    """Per-point softmax entropy (no gradient): the DQN's uncertainty state."""
     with torch.no_grad():
-        p = torch.softmax(logits, dim=1)
-        return -(p * torch.log(p.clamp_min(1e-12))).sum(1)
+        return softmax_entropy(logits)
 
 
 @dataclass(frozen=True)
