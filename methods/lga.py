@@ -21,7 +21,8 @@ Paper (Algorithm 1, eqs 1-7), with the decisions where it is silent:
 * What trains the adapter (not published): the Q-network's TD loss on the current step's transitions,
   back-propagated through the chosen region's descriptor into phi, FC and the MLP, so the cues become
   whatever predicts the value of a drop (every region's cues are computed without gradient to choose
-  one; the chosen region's are recomputed with it); the Q-network itself learns from its replay memory.
+  one, and only on greedy steps: an exploring step never reads them; the chosen region's are recomputed
+  with gradient); the Q-network itself learns from its replay memory.
 * Regions: ``region``-metre cells; ``F_k`` = mean ``g`` over the region's pooled points, mean d1n and
   d2n, ``log1p(points) / 5``; state ``[F_k, u_k, u]`` with ``u`` the SJ branch's mean softmax entropy
   (region and scan). DQN over (region, ratio in 0.1, 0.3, 0.5) as :class:`stfbench.pointdrop.RegionDQN`
@@ -103,41 +104,41 @@ class Adapter(nn.Module):
         w, b = self.phi[0].weight, self.phi[0].bias
         per_point = q @ (w[:, 0:3] + w[:, 6:9]).T + mu @ w[:, 9:12].T + d @ w[:, 12:14].T + b
         per_neighbour = (p @ (w[:, 3:6] - w[:, 6:9]).T).index_select(0, nbr[rows].reshape(-1))
-        ell = self.phi[1](per_point[:, None] + per_neighbour.view(len(rows), nbr.shape[1], -1))  # (R, K, dim)
-        c = torch.softmax(self.fc(ell), dim=1)
-        f = (c * ell).sum(1)
+        ell = per_neighbour.view(len(rows), nbr.shape[1], -1).add_(per_point[:, None]).relu_()  # (R, K, dim)
+        c = torch.softmax(ell @ self.fc.weight[0] + self.fc.bias, dim=1)  # (R, K)
+        f = torch.bmm(c[:, None], ell)[:, 0]  # sum_k c_ik l_ik
         return torch.cat([self.mlp(torch.cat([v, f], 1)), q], 1)
 
 
 @dataclass
 class Cues:
-    """One scan's adapter outputs: per pooled voxel, and the maps back to points."""
+    """One scan's geometry, per pooled voxel (``M`` of them), and the map back to points."""
 
-    inverse: np.ndarray  # voxel of each point
+    inverse: np.ndarray  # (N,) voxel of each point
+    v: np.ndarray  # (M, 4) base feature: mean x, y, z, intensity
+    neighbours: np.ndarray  # (M, k) indices into the voxels
+    mu: np.ndarray  # (M, 3) window mean
     d: np.ndarray  # (M, 2) normalised d1, d2
     s: np.ndarray  # (N,) vulnerability per point
-    g: torch.Tensor | None  # (M, cue_dim + 3), without gradient (for choosing a region)
-    inputs: tuple | None  # the adapter's inputs, to recompute the chosen region's cues with gradient
+
+    def inputs(self, device) -> tuple[torch.Tensor, ...]:
+        """The adapter's ``(p, nbr, mu, d, v)`` after the row index (see :meth:`Adapter.forward`)."""
+        t = lambda a: torch.from_numpy(np.ascontiguousarray(a)).to(device)  # noqa: E731
+        return t(self.v[:, :3]), t(self.neighbours), t(self.mu), t(self.d), t(self.v)
 
 
-def geometry(scan, params: Params, adapter: Adapter | None, device) -> Cues:
+def geometry(scan, params: Params) -> Cues:
+    """Pooling, neighbourhoods, local statistics and vulnerability of one scan (no learned part)."""
     inverse, counts, _ = voxel_groups(scan.xyz, params.pool)
     m = len(counts)
-    v = group_means(scan.points, inverse, m).astype(np.float32)  # base feature: mean x, y, z, intensity
+    v = group_means(scan.points, inverse, m).astype(np.float32)
     p = v[:, :3]
-    k = min(params.k, m - 1)
-    nbr = neighbourhoods(p, k, params.window, params.circular, params.local, params.knn_mapping)
+    nbr = neighbourhoods(p, min(params.k, m - 1), params.window, params.circular, params.local, params.knn_mapping)
     mu, d1, d2 = local_statistics(p, nbr)
     scale = max(float(np.quantile(d2, 0.9)), 1e-6)
     d = np.clip(np.stack([d1, d2], 1) / scale, 0.0, 5.0).astype(np.float32)
-    s = np.clip(d.sum(1) / 4.0, 0.0, 1.0)[inverse]
-    g, inputs = None, None
-    if adapter is not None:
-        t = lambda a: torch.from_numpy(np.ascontiguousarray(a)).to(device)  # noqa: E731
-        inputs = (t(p), t(nbr), t(mu.astype(np.float32)), t(d), t(v))
-        with torch.no_grad():  # every region's state, to choose one; the chosen one is recomputed with grad
-            g = adapter(torch.arange(m, device=device), *inputs)
-    return Cues(inverse, d, s.astype(np.float32), g, inputs)
+    s = np.clip(d.sum(1) / 4.0, 0.0, 1.0)[inverse].astype(np.float32)
+    return Cues(inverse, v, nbr, mu.astype(np.float32), d, s)
 
 
 def class_weights(labels: torch.Tensor) -> torch.Tensor:
@@ -181,22 +182,31 @@ class LGA(Method):
     def augment(self, scan, rng, source):
         return A.selective_jitter(scan, rng, source, self.params.intensity_sigma)
 
-    def _states(self, scan, cues: Cues, ent: np.ndarray):
-        """Region index per point and the (R, state_dim) states, the cue part with gradient."""
-        p = self.params
-        index, counts = P.regions(scan.xyz, p.region)
+    def _regions(self, scan, cues: Cues, ent: np.ndarray):
+        """Region of each point, region of each voxel, and the non-learned part of every region's state:
+        ``[mean d1n, mean d2n, log1p(points) / 5, u_k, u]``."""
+        index, counts = P.regions(scan.xyz, self.params.region)
         voxel_region = np.zeros(len(cues.d), np.int64)
         voxel_region[cues.inverse] = index  # a voxel lies in one region (regions are coarser cells)
         r = len(counts)
-        dev = cues.g.device
-        vr = torch.from_numpy(voxel_region).to(dev)
-        n_vox = torch.bincount(vr, minlength=r).clamp_min(1)[:, None].float()
-        g_mean = torch.zeros(r, cues.g.shape[1], device=dev).index_add_(0, vr, cues.g) / n_vox
         d_mean = group_means(cues.d, voxel_region, r)
         u_k = group_means(ent, index, r)[:, 0]
         u = float(ent.mean()) if len(ent) else 0.0
         rest = np.concatenate([d_mean, np.log1p(counts)[:, None] / 5.0, u_k[:, None], np.full((r, 1), u)], 1)
-        return index, voxel_region, torch.cat([g_mean, torch.from_numpy(rest.astype(np.float32)).to(dev)], 1)
+        return index, voxel_region, torch.from_numpy(rest.astype(np.float32))
+
+    def _choose(self, voxel_region, rest, inputs, rng) -> tuple[int, int]:
+        """Epsilon-greedy ``(region, ratio)``; every region's cues (``F_k`` = mean ``g``, no gradient) are
+        computed only for a greedy choice, the one that reads them."""
+        explored = self.dqn.explore(len(rest), rng)
+        if explored is not None:
+            return explored
+        with torch.no_grad():
+            g = self.adapter(torch.arange(len(voxel_region), device=inputs[0].device), *inputs)
+            vr = torch.from_numpy(voxel_region).to(g.device)
+            n_vox = torch.bincount(vr, minlength=len(rest)).clamp_min(1)[:, None].float()
+            g_mean = torch.zeros(len(rest), g.shape[1], device=g.device).index_add_(0, vr, g) / n_vox
+            return self.dqn.greedy(torch.cat([g_mean, rest.to(g.device)], 1).cpu())
 
     def training_step(self, step):
         p = self.params
@@ -205,7 +215,7 @@ class LGA(Method):
         weights = class_weights(labels)
         l_before = weighted_ce(out, labels, weights)
         if not p.drop:  # the adapter only reweights the SJ branch by vulnerability
-            s = torch.from_numpy(np.concatenate([geometry(sc, p, None, step.device).s for sc in step.scans]))
+            s = torch.from_numpy(np.concatenate([geometry(sc, p).s for sc in step.scans]))
             l_after = weighted_ce(out, labels, weights, 1.0 + p.kappa * s.to(step.device))
             return {"before": l_before, "after": p.alpha * l_after, "entropy": p.eta * mean_entropy(out)}
         ent = P.entropy(out.logits).cpu().numpy()
@@ -213,12 +223,13 @@ class LGA(Method):
         dropped, chosen, s_kept = [], [], []
         for b, scan in enumerate(step.scans):
             lo, hi = int(out.offsets[b]), int(out.offsets[b + 1])
-            cues = geometry(scan, p, self.adapter, step.device)
-            index, voxel_region, states = self._states(scan, cues, ent[lo:hi])
-            region, ratio, _ = self.dqn.act(states.cpu().numpy(), step.rng)
+            cues = geometry(scan, p)
+            inputs = cues.inputs(step.device)
+            index, voxel_region, rest = self._regions(scan, cues, ent[lo:hi])
+            region, ratio = self._choose(voxel_region, rest, inputs, step.rng)
             rows = torch.from_numpy(np.flatnonzero(voxel_region == region)).to(step.device)
-            g_region = self.adapter(rows, *cues.inputs).mean(0)  # the chosen region's cues, with gradient
-            state = torch.cat([g_region, states[region, g_region.shape[0] :]])
+            g_region = self.adapter(rows, *inputs).mean(0)  # the chosen region's cues, with gradient
+            state = torch.cat([g_region, rest[region].to(step.device)])
             keep = P.drop_region(index, region, self.dqn.config.ratios[ratio], step.rng)
             dropped.append(scan.subset(keep))
             s_kept.append(cues.s[keep])

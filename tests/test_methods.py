@@ -307,7 +307,7 @@ def test_vulnerability_is_high_at_edges_and_sparse_points():
     lone = np.array([[20.0, 12.0, 3.0]])  # far from everything
     pts = np.concatenate([plane, lone]).astype(np.float32)
     scan = Scan(np.concatenate([pts, rng.random((len(pts), 1), dtype=np.float32)], 1))
-    cues = geometry(scan, Params(k=8, window=64, pool=0.1), None, "cpu")
+    cues = geometry(scan, Params(k=8, window=64, pool=0.1))
     assert cues.s.min() >= 0 and cues.s.max() <= 1
     interior = np.flatnonzero((np.abs(pts[:, 0] - 23) < 1) & (np.abs(pts[:, 1] - 3) < 1))
     corner = np.flatnonzero((pts[:, 0] == 20) & (pts[:, 1] == 0))

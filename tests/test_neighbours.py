@@ -27,6 +27,28 @@ def test_exact_when_the_window_covers_the_scan(rng):
     assert not (approx == np.arange(600)[:, None]).any()  # never its own neighbour
 
 
+def brute_force_window(xyz, k, window, circular):
+    """The window KNN by definition: sort by azimuth, take the band of every query, sort it, keep k."""
+    n = len(xyz)
+    order = np.argsort(np.arctan2(xyz[:, 1], xyz[:, 0]), kind="stable")
+    out = np.empty((n, k), np.int64)
+    for j in range(n):
+        band = [j + o for o in range(-window, window + 1) if o != 0]
+        band = [p % n for p in band] if circular else [p for p in band if 0 <= p < n]
+        d = np.linalg.norm(xyz[order[band]] - xyz[order[j]], axis=1)
+        out[order[j]] = order[np.asarray(band)[np.argsort(d, kind="stable")[:k]]]
+    return out
+
+
+@pytest.mark.parametrize("circular", [True, False])
+def test_the_window_knn_is_the_brute_force_band_search(rng, circular):
+    xyz = rng.normal(0, 5, (700, 3)).astype(np.float32)
+    fast, slow = window_knn(xyz, k=8, window=40, circular=circular), brute_force_window(xyz, 8, 40, circular)
+    np.testing.assert_array_equal(fast, slow)  # same neighbours, same order: nearest first
+    d = np.linalg.norm(xyz[fast] - xyz[:, None], axis=2)
+    assert (np.diff(d, axis=1) >= 0).all()
+
+
 def test_recall_against_the_exact_knn_on_kitti_like_scans(kitti_like):
     exact = global_knn(kitti_like, 16)
     r512 = recall(window_knn(kitti_like, 16, 512), exact)
@@ -70,3 +92,5 @@ def test_bad_arguments():
         window_knn(np.zeros((50, 3)), mapping="wrong")
     with pytest.raises(StfbenchError, match="more than k = 16 points"):
         window_knn(np.zeros((10, 3)))
+    with pytest.raises(StfbenchError, match="without circular padding needs window >= k = 16, got window 10"):
+        window_knn(np.zeros((50, 3)), window=10, circular=False)

@@ -247,9 +247,12 @@ def _regress(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from .engine.regress import TOLERANCE, check, update
+    from .methods import get_method
 
-    if args.update:
-        for path in update(Path(args.records), args.jobs):
+    if args.update is not None:
+        for name in args.update:
+            get_method(name)  # an unknown name is refused before anything is rewritten
+        for path in update(Path(args.records), args.jobs, names=args.update or None):
             print(f"wrote {path}")
         return 0
     outcomes = check(Path(args.records), args.jobs)
@@ -425,7 +428,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     regress = commands.add_parser("regress", help="rerun the committed regression records and compare every metric")
     regress.add_argument("records", nargs="?", default="results/regress", help="default results/regress")
-    regress.add_argument("--update", action="store_true", help="rewrite the records of every registered method")
+    regress.add_argument("--update", nargs="*", metavar="METHOD",
+                         help="rewrite the records of these methods (none named: every registered method)")  # fmt: skip
     regress.add_argument("--jobs", type=int, default=2, help="runs in parallel (default 2)")
     regress.set_defaults(func=_regress)
 

@@ -3,7 +3,7 @@
 Local-window KNN (GA-PointDrop; ``shared/reference/methods.md`` 2b, 6.1): sort the points by azimuth;
 the candidates of the query at sorted position ``j`` are the points within ``window`` sorted positions
 of it (the paper's per-query window; the released code lets a whole chunk of 2048 queries share one
-candidate span); the ``k`` nearest in 3-D (excluding the point itself) are its neighbours.
+candidate span); the ``k`` nearest in 3-D (excluding the point itself) are its neighbours, nearest first.
 
 With ``circular`` (component C) the sorted list is padded circularly, so the 0/360 degree seam is not
 a border; without it the windows stop at the ends of the list. ``mapping="released"`` reproduces the
@@ -11,59 +11,132 @@ index bug of the released code: a candidate's sorted index is taken as ``clamp(s
 ``(s + c - pad) mod N``, which shifts every neighbourhood by ``window`` positions (methods.md measured
 0.3 % overlap with the true neighbours; 0.8 % on our KITTI-like scans).
 
+The search is a small compiled kernel (numba), because the selection is what costs: numpy's
+``argpartition`` over the ``2 window + 1`` candidates of every query took 0.19 s of a 120k-point scan's
+0.4 s, slower than building and querying a kd-tree. Per query the kernel computes the squared distances
+of its band (vectorised), takes the minimum of each block of 16 candidates, and bounds the k-th distance
+by the k-th smallest block minimum ``T`` (k distinct candidates lie at or below it); only candidates
+``<= T`` (23 of 513 on average on KITTI-like scans) go through an insertion sort. The result is exact
+for the window, sorted by distance (ties: the earlier sorted position first) and independent of how the
+work is split.
+
 Exact global KNN (TripleMixer's geometry mixer, used when the local window is off: component L off):
 ``scipy.spatial.cKDTree``.
 """
 
 from __future__ import annotations
 
+import numba
 import numpy as np
-import torch
 
 from .errors import StfbenchError
+
+_BLOCK = 16  # candidates per block of the k-th-distance bound
 
 
 def azimuth_order(xyz: np.ndarray) -> np.ndarray:
     return np.argsort(np.arctan2(xyz[:, 1], xyz[:, 0]), kind="stable")
 
 
-def window_knn(
-    xyz: np.ndarray, k: int = 16, window: int = 256, circular: bool = True, mapping: str = "corrected",
-    chunk: int = 128,
-) -> np.ndarray:  # fmt: skip
-    """``(N, k)`` indices of each point's neighbours within ``window`` azimuth-sorted positions of it.
+@numba.njit(cache=True, nogil=True, boundscheck=False)
+def _insert(best, arg, filled, k, d, m):  # pragma: no cover - compiled
+    """Insert candidate ``m`` at distance ``d`` into the sorted ``best[:filled]`` (capacity ``k``)."""
+    if filled < k:
+        i = filled
+        filled += 1
+    elif d < best[k - 1]:
+        i = k - 1
+    else:
+        return filled
+    while i > 0 and best[i - 1] > d:
+        best[i] = best[i - 1]
+        arg[i] = arg[i - 1]
+        i -= 1
+    best[i] = d
+    arg[i] = m
+    return filled
 
-    Queries go in chunks of ``chunk``: one distance block against the chunk's span plus ``window`` rows
-    on each side, then every query keeps only its own band ``j - window .. j + window`` (the same mask for
-    every chunk), so the result does not depend on ``chunk``. See the module docstring for ``circular``
-    and ``mapping``.
+
+@numba.njit(cache=True, nogil=True, boundscheck=False)
+def _band_knn(x, y, z, n, k, lo, hi, circular):  # pragma: no cover - compiled
+    """Unwrapped sorted positions ``(n, k)`` of each query's ``k`` nearest among offsets ``lo..hi``.
+
+    ``x, y, z``: the azimuth-sorted coordinates padded so that row ``r`` holds position ``r + lo``.
     """
+    width = hi - lo + 1
+    blocks = (width + _BLOCK - 1) // _BLOCK
+    inf = np.float32(np.inf)
+    dist = np.full(blocks * _BLOCK, inf, np.float32)
+    mins = np.empty(blocks, np.float32)
+    survivors = np.empty(blocks * _BLOCK, np.int64)
+    best, arg = np.empty(k, np.float32), np.empty(k, np.int64)
+    bound, unused = np.empty(k, np.float32), np.empty(k, np.int64)
+    pos = np.empty((n, k), np.int64)
+    for j in range(n):
+        qx, qy, qz = x[j - lo], y[j - lo], z[j - lo]
+        for m in range(width):  # candidate m is position j + lo + m, padded row j + m
+            dx, dy, dz = x[j + m] - qx, y[j + m] - qy, z[j + m] - qz
+            dist[m] = dx * dx + dy * dy + dz * dz
+        dist[-lo] = inf  # the query itself
+        if not circular:  # no candidates across the ends of the sorted list
+            for m in range(0, max(0, -lo - j)):
+                dist[m] = inf
+            for m in range(max(0, n - j - lo), width):
+                dist[m] = inf
+        for b in range(blocks):
+            v = dist[b * _BLOCK]
+            for m in range(b * _BLOCK + 1, (b + 1) * _BLOCK):
+                v = min(v, dist[m])
+            mins[b] = v
+        filled = 0
+        for b in range(blocks):
+            filled = _insert(bound, unused, filled, k, mins[b], b)
+        t = bound[k - 1] if filled == k else inf
+        count = 0
+        for b in range(blocks):
+            if mins[b] <= t:
+                for m in range(b * _BLOCK, (b + 1) * _BLOCK):
+                    survivors[count] = m
+                    count += dist[m] <= t
+        filled = 0
+        for c in range(count):
+            m = survivors[c]
+            filled = _insert(best, arg, filled, k, dist[m], m)
+        for i in range(k):
+            pos[j, i] = j + lo + arg[i]
+    return pos
+
+
+def window_knn(
+    xyz: np.ndarray, k: int = 16, window: int = 256, circular: bool = True, mapping: str = "corrected"
+) -> np.ndarray:
+    """``(N, k)`` indices of each point's neighbours within ``window`` azimuth-sorted positions of it,
+    nearest first. See the module docstring for ``circular`` and ``mapping``. Where the window covers
+    the whole scan, every other point is a candidate exactly once."""
     if mapping not in ("corrected", "released"):
         raise StfbenchError(f"knn mapping {mapping!r}: expected corrected or released")
     xyz = np.asarray(xyz, np.float32)
     n = len(xyz)
     if n <= k or 2 * window < k:
         raise StfbenchError(f"window KNN needs more than k = {k} points and a window of at least k / 2, got {n}")
-    order = azimuth_order(xyz)
-    s_all = torch.from_numpy(xyz[order])
+    if not circular and window < k:
+        raise StfbenchError(f"window KNN without circular padding needs window >= k = {k}, got window {window}")
     pad = min(window, n - 1)
-    padded = torch.cat([s_all[n - pad :], s_all, s_all[:pad]])  # padded row r holds sorted index r - pad
-    rel = torch.arange(chunk + 2 * pad)[None, :] - pad - torch.arange(chunk)[:, None]  # candidate - query
-    outside = (rel == 0) | (rel.abs() > window)
+    if circular and mapping == "corrected":  # a window wider than the scan must not see a point twice
+        lo, hi = -min(window, (n - 1) // 2), min(window, n - 1 - (n - 1) // 2)
+    else:
+        lo, hi = -pad, pad
+    order = azimuth_order(xyz)
+    s = xyz[order]
+    padded = np.concatenate([s[n + lo :], s, s[:hi]])  # row r holds sorted position r + lo
+    x, y, z = (np.ascontiguousarray(padded[:, i]) for i in range(3))
+    pos = _band_knn(x, y, z, n, k, lo, hi, circular)
+    if mapping == "released":  # the released code's mapping: shifted by the padding, no wrap
+        idx = np.clip(pos + pad, 0, n - 1)
+    else:
+        idx = pos % n
     out = np.empty((n, k), np.int64)
-    for s in range(0, n, chunk):
-        e = min(s + chunk, n)
-        d = torch.cdist(s_all[s:e], padded[s : e + 2 * pad])
-        d.masked_fill_(outside[: e - s, : e - s + 2 * pad], float("inf"))
-        pos = torch.arange(s - pad, e + pad)  # unwrapped sorted position of each candidate
-        if not circular:
-            d[:, (pos < 0) | (pos >= n)] = float("inf")  # the seam is a border: no wrapped candidates
-        c = np.argpartition(d.numpy(), k, axis=1)[:, :k]
-        if mapping == "released":  # the released code's mapping: shifted by the padding, no wrap
-            idx = np.clip(s + c, 0, n - 1)
-        else:
-            idx = pos.numpy()[c] % n
-        out[order[s:e]] = order[idx]
+    out[order] = order[idx]
     return out
 
 
@@ -82,13 +155,34 @@ def recall(approx: np.ndarray, exact: np.ndarray) -> float:
     return float(hits / exact.size)
 
 
-def local_statistics(xyz: np.ndarray, neighbours: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Window mean ``mu_i``, off-centre ``d1_i = ||p_i - mu_i||`` and spread ``d2_i = mean_k ||p_k - mu_i||``."""
-    nb = xyz[neighbours]  # (N, k, 3)
-    mu = nb.mean(1)
-    d1 = np.linalg.norm(xyz - mu, axis=1)
-    d2 = np.linalg.norm(nb - mu[:, None], axis=2).mean(1)
+@numba.njit(cache=True, nogil=True, boundscheck=False)
+def _statistics(xyz, neighbours):  # pragma: no cover - compiled
+    n, k = neighbours.shape
+    mu = np.empty((n, 3), np.float32)
+    d1 = np.empty(n, np.float32)
+    d2 = np.empty(n, np.float32)
+    for i in range(n):
+        sx = sy = sz = 0.0  # float64 sums
+        for m in range(k):
+            q = neighbours[i, m]
+            sx += xyz[q, 0]
+            sy += xyz[q, 1]
+            sz += xyz[q, 2]
+        mx, my, mz = sx / k, sy / k, sz / k
+        mu[i, 0], mu[i, 1], mu[i, 2] = mx, my, mz
+        d1[i] = np.sqrt((xyz[i, 0] - mx) ** 2 + (xyz[i, 1] - my) ** 2 + (xyz[i, 2] - mz) ** 2)
+        spread = 0.0
+        for m in range(k):
+            q = neighbours[i, m]
+            spread += np.sqrt((xyz[q, 0] - mx) ** 2 + (xyz[q, 1] - my) ** 2 + (xyz[q, 2] - mz) ** 2)
+        d2[i] = spread / k
     return mu, d1, d2
+
+
+def local_statistics(xyz: np.ndarray, neighbours: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Window mean ``mu_i``, off-centre ``d1_i = ||p_i - mu_i||`` and spread ``d2_i = mean_k ||p_k - mu_i||``
+    (float32 results, float64 sums; compiled, ten times numpy's gather-based cost on 120k points)."""
+    return _statistics(np.ascontiguousarray(xyz, np.float32), np.ascontiguousarray(neighbours, np.int64))
 
 
 def seam_cut_global_knn(xyz: np.ndarray, k: int = 16) -> np.ndarray:

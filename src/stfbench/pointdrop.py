@@ -99,14 +99,25 @@ class RegionDQN:
 
     def act(self, states: np.ndarray, rng: np.random.Generator) -> tuple[int, int, bool]:
         """``(region, ratio index, explored)`` for the regions' ``states`` (R, state_dim)."""
+        explored = self.explore(len(states), rng)
+        return (*explored, True) if explored is not None else (*self.greedy(states), False)
+
+    def explore(self, regions: int, rng: np.random.Generator) -> tuple[int, int] | None:
+        """The epsilon draw of one sample: a random ``(region, ratio index)``, or ``None`` where the action
+        is to be greedy. Split from :meth:`greedy` so that a caller whose states are costly (``lga``'s
+        cues) computes them only when they are used; the random stream is the same either way."""
         eps = self.epsilon()
         self.samples += 1
         if rng.random() < eps:
-            return int(rng.integers(len(states))), int(rng.integers(len(self.config.ratios))), True
+            return int(rng.integers(regions)), int(rng.integers(len(self.config.ratios)))
+        return None
+
+    def greedy(self, states) -> tuple[int, int]:
+        """The best ``(region, ratio index)`` pair by Q-value."""
         with torch.no_grad():
             q = self.q(torch.as_tensor(states, dtype=torch.float32))
         flat = int(torch.argmax(q))
-        return flat // q.shape[1], flat % q.shape[1], False
+        return flat // q.shape[1], flat % q.shape[1]
 
     def observe(self, transitions, rng: np.random.Generator) -> float | None:
         """Store a step's ``(state, action, reward, next_state)`` transitions, then learn once."""

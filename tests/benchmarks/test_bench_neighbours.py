@@ -36,7 +36,7 @@ def test_adapter_cues_as_lga_computes_them(benchmark, target, points):
     torch.set_num_threads(1)
     target(None, "adapter cues (KNN + statistics), W=256 K=16, no slower than cKDTree", REFERENCE, 1.0)
     scan = Scan(points)
-    cues = benchmark.pedantic(lambda: geometry(scan, Params(), None, "cpu"), rounds=3, iterations=1)
+    cues = benchmark.pedantic(lambda: geometry(scan, Params()), rounds=3, iterations=1)
     assert cues.s.shape == (len(points),)
 
 

@@ -16,6 +16,7 @@ import subprocess
 from pathlib import Path
 from typing import Any
 
+import numba
 import numpy as np
 import torch
 
@@ -77,6 +78,7 @@ def environment(device: str, threads: int) -> dict[str, Any]:
         "python": platform.python_version(),
         "torch": torch.__version__,
         "numpy": np.__version__,
+        "numba": numba.__version__,  # compiles the adapter's window KNN (stfbench.neighbours)
         "platform": platform.platform(),
         "processor": platform.processor() or platform.machine(),
         "machine": platform.machine(),
