@@ -203,6 +203,24 @@ def test_dqn_finds_the_best_region_and_ratio_of_a_bandit():
     assert sum(g == (2, 1) for g in greedy) >= 45  # exploration is now ~5 %
 
 
+def test_explore_then_greedy_is_act():
+    """lga asks explore() first and builds its costly states only for greedy(); the choices and the
+    random stream must be those of act()."""
+    from stfbench.pointdrop import DQNConfig, RegionDQN
+
+    states = np.random.default_rng(3).random((6, 4)).astype(np.float32)
+    one, two = (RegionDQN(DQNConfig(state_dim=4, eps_decay=30), seed=0) for _ in range(2))
+    rng_one, rng_two = np.random.default_rng(5), np.random.default_rng(5)
+    via_act, via_split = [], []
+    for _ in range(120):
+        via_act.append(one.act(states, rng_one))
+        explored = two.explore(len(states), rng_two)
+        via_split.append((*explored, True) if explored is not None else (*two.greedy(states), False))
+    assert via_act == via_split
+    assert 10 < sum(e for *_, e in via_act) < 110  # both branches were taken
+    assert rng_one.random() == rng_two.random() and one.samples == two.samples == 120
+
+
 def test_dqn_epsilon_replay_and_soft_target_update():
     import torch
 

@@ -1,7 +1,16 @@
-"""One training step per method, measured side by side on the same batch (two 64 x 512 KITTI-like
-scans, one thread), and the deployed model's inference time, which must not depend on the method."""
+"""One training step per method, measured side by side on the same batch (two 120k-point KITTI-like
+scans, one thread), and the deployed model's inference time, which must not depend on the method.
+
+The step is measured on two backbones: the study's ``rangeunet`` (64 x 512, the ``ci`` preset's), and
+the papers' MinkUNet (0.05 m voxels, half width, as in the backbone benchmark), where lga's adapter was
+claimed to be light. Epsilon is set to 0 for both DQN methods, so every step is greedy: the worst case
+for ``lga``, whose all-region adapter pass runs only on greedy steps (a run explores about a fifth of
+its steps).
+"""
 
 from __future__ import annotations
+
+import dataclasses
 
 import numpy as np
 import pytest
@@ -22,10 +31,16 @@ def batch():
     return [Scan(s.points, kitti.apply(s.raw), scan_id=f"00/{k:06d}") for k, s in enumerate(sweeps)]
 
 
-def _step(name, batch):
+BACKBONES = {"rangeunet": {}, "minkunet": {"voxel": 0.05, "cr": 0.5}}
+
+
+def _step(name, batch, backbone_name="rangeunet"):
     torch.set_num_threads(1)
-    config = {"seed": 0, "method": name, "params": {}, "backbone": "rangeunet", "backbone_params": {}}
+    config = {"seed": 0, "method": name, "params": {}, "backbone": backbone_name,
+              "backbone_params": BACKBONES[backbone_name]}  # fmt: skip
     backbone, method = build(config, get_preset("ci"), len(batch), torch.device("cpu"))
+    if getattr(method, "dqn", None) is not None:  # greedy steps only (see the module docstring)
+        method.dqn.config = dataclasses.replace(method.dqn.config, eps_start=0.0, eps_end=0.0)
     backbone.train()
     modules = method.modules()
     params = list(backbone.parameters()) + (list(modules.parameters()) if modules is not None else [])
@@ -47,13 +62,14 @@ def _step(name, batch):
 
 
 @pytest.mark.parametrize("name", ["source_only", "lidarweather", "lga"])
-def test_training_step_per_method(benchmark, target, batch, name):
+@pytest.mark.parametrize("backbone_name", list(BACKBONES))
+def test_training_step_per_method(benchmark, target, batch, backbone_name, name):
     if name == "lga":
-        target(None, "one lga step at most 1.15 x one lidarweather (learned) step",
-               "test_training_step_per_method[lidarweather]", 1.15)  # fmt: skip
-    one, _ = _step(name, batch)
+        target(None, f"one greedy lga step at most 1.15 x one greedy lidarweather (learned) step, {backbone_name}",
+               f"test_training_step_per_method[{backbone_name}-lidarweather]", 1.15)  # fmt: skip
+    one, _ = _step(name, batch, backbone_name)
     one()
-    benchmark.pedantic(one, rounds=3, iterations=1)
+    benchmark.pedantic(one, rounds=3 if backbone_name == "rangeunet" else 2, iterations=1)
 
 
 @pytest.mark.parametrize("name", sorted(methods()))

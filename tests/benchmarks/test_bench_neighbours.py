@@ -1,10 +1,11 @@
 """Adapter cues against the exact global KNN (scipy cKDTree), measured side by side on one 120k-point
 KITTI-like scan, W = 256, K = 16, one thread.
 
-Two readings of the issue's target are measured. ``lga`` computes its cues as the paper describes:
-voxel-wise mean pooling (0.2 m), then the local-window KNN and the statistics among the pooled points;
-that is the adapter's real cost on a 120k-point scan. The window KNN on the raw 120k points is measured
-too, so its own speed against cKDTree is not hidden.
+Two readings of the issue's target are measured, each against the same cKDTree reference. ``lga``
+computes its cues as the paper describes: voxel-wise mean pooling (0.2 m), then the local-window KNN
+and the statistics among the pooled points; that is the adapter's real cost on a 120k-point scan (its
+recall is against the exact KNN of the same pooled points). The window KNN and the statistics on all
+120k raw points are the stricter reading: the same search with nothing pooled away.
 """
 
 from __future__ import annotations
@@ -42,7 +43,8 @@ def test_adapter_cues_as_lga_computes_them(benchmark, target, points):
 
 def test_window_knn_cues_on_raw_points(benchmark, target, points):
     torch.set_num_threads(1)
-    target(None, "for information: the window KNN + statistics on all 120k raw points", REFERENCE, 1.0)
+    target(None, "the window KNN + statistics on all 120k raw points, W=256 K=16, no slower than cKDTree",
+           REFERENCE, 1.0)  # fmt: skip
     xyz = points[:, :3]
 
     def cues():
