@@ -2,10 +2,11 @@
 scans, one thread), and the deployed model's inference time, which must not depend on the method.
 
 The step is measured on two backbones: the study's ``rangeunet`` (64 x 512, the ``ci`` preset's), and
-the papers' MinkUNet (0.05 m voxels, half width, as in the backbone benchmark), where lga's adapter was
-claimed to be light. Epsilon is set to 0 for both DQN methods, so every step is greedy: the worst case
-for ``lga``, whose all-region adapter pass runs only on greedy steps (a run explores about a fifth of
-its steps).
+the papers' MinkUNet (0.05 m voxels, half width, on 20k-point subsamples of the same scans, as in the
+backbone benchmark: a full-scan MinkUNet step takes 20-40 s on one core and varied by a third between
+rounds), where lga's adapter was claimed to be light. Epsilon is set to 0 for both DQN methods, so
+every step is greedy: the worst case for ``lga``, whose all-region adapter pass runs only on greedy
+steps (a run explores about a fifth of its steps).
 """
 
 from __future__ import annotations
@@ -38,6 +39,8 @@ def _step(name, batch, backbone_name="rangeunet"):
     torch.set_num_threads(1)
     config = {"seed": 0, "method": name, "params": {}, "backbone": backbone_name,
               "backbone_params": BACKBONES[backbone_name]}  # fmt: skip
+    if backbone_name == "minkunet":
+        batch = [s.subset(np.random.default_rng(0).choice(len(s), 20_000, replace=False)) for s in batch]
     backbone, method = build(config, get_preset("ci"), len(batch), torch.device("cpu"))
     if getattr(method, "dqn", None) is not None:  # greedy steps only (see the module docstring)
         method.dqn.config = dataclasses.replace(method.dqn.config, eps_start=0.0, eps_end=0.0)
@@ -69,7 +72,7 @@ def test_training_step_per_method(benchmark, target, batch, backbone_name, name)
                f"test_training_step_per_method[{backbone_name}-lidarweather]", 1.15)  # fmt: skip
     one, _ = _step(name, batch, backbone_name)
     one()
-    benchmark.pedantic(one, rounds=3 if backbone_name == "rangeunet" else 2, iterations=1)
+    benchmark.pedantic(one, rounds=5 if backbone_name == "rangeunet" else 3, iterations=1)
 
 
 @pytest.mark.parametrize("name", sorted(methods()))

@@ -39,6 +39,9 @@ def test_adapter_cues_as_lga_computes_them(benchmark, target, points):
     scan = Scan(points)
     cues = benchmark.pedantic(lambda: geometry(scan, Params()), rounds=3, iterations=1)
     assert cues.s.shape == (len(points),)
+    pooled = cues.v[:, :3]  # the window's recall among the pooled points, against their exact KNN
+    benchmark.extra_info["recall"] = recall(cues.neighbours, global_knn(pooled, 16))
+    benchmark.extra_info["pooled_points"] = len(pooled)
 
 
 def test_window_knn_cues_on_raw_points(benchmark, target, points):
