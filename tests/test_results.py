@@ -42,6 +42,9 @@ def test_the_cpu_study_covers_every_method_with_five_seeds_and_every_ablation_ro
     for table in regenerated["ablation"] + regenerated["synlidar"]:
         assert not table.missing and all(line.miou.n >= 3 for line in table.lines), table.name
     assert len(regenerated["ablation"][1].lines) == len(STUDIES["components"].rows)
+    for table in regenerated["compare"] + regenerated["ablation"] + regenerated["synlidar"]:
+        default = set(STUDIES[table.name].seeds)  # what `stfbench study` runs when no --seeds are given
+        assert all(default <= set(line.miou.seeds) for line in table.lines), table.name  # so it starts none
 
 
 def test_every_committed_record_is_complete_and_from_a_committed_commit():

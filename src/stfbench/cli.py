@@ -191,7 +191,8 @@ def _study(args: argparse.Namespace) -> int:
     for study_name in dict.fromkeys(s for n in names for s in TABLES[n]):
         study = STUDIES[study_name]
         request = Request(
-            methods=[], variants=[(r.method, dict(r.sets)) for r in study.rows], seeds=args.seeds, preset=args.preset,
+            methods=[], variants=[(r.method, dict(r.sets)) for r in study.rows], seeds=args.seeds or list(study.seeds),
+            preset=args.preset,
             source=study.source, target=study.target, jobs=args.jobs, runs_dir=Path(args.runs), force=args.force,
         )  # fmt: skip
 
@@ -399,7 +400,8 @@ def build_parser() -> argparse.ArgumentParser:
     study = commands.add_parser("study", help="run the runs a table needs (reusing complete records), then write it")
     study.add_argument("name", choices=(*TABLES, "all"), help="compare (with weather), ablation, synlidar or all")
     study.add_argument("--preset", default="cpu", help="schedule (default cpu, the committed study)")
-    study.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2, 3, 4])
+    study.add_argument("--seeds", nargs="+", type=int,
+                       help="default: the committed study's (compare 0-4; ablation and synlidar 0-2)")  # fmt: skip
     study.add_argument("--jobs", type=int, default=2, help="runs in parallel (default 2)")
     study.add_argument("--runs", default="results/runs", help="records folder (default results/runs)")
     study.add_argument("--tables", help="where the tables go (default results/tables/PRESET)")

@@ -48,6 +48,10 @@ class Study:
     paper: str  # the file under results/paper/
     target: str = "synthetic-stf"
     ordering: tuple[str, ...] = ()  # row labels in the order the paper's numbers rank them, best first
+    #: the seeds ``stfbench study`` runs when none are given: those of the committed cpu study (five for
+    #: Table I; three for the ablation rows and the SynLiDAR-like study, the machine's budget), so that
+    #: regenerating a committed table never starts runs it does not have
+    seeds: tuple[int, ...] = (0, 1, 2, 3, 4)
 
     def row(self, label: str) -> Row:
         for r in self.rows:
@@ -89,16 +93,16 @@ STUDIES: Mapping[str, Study] = {
             Row("Ours (W=256, K=16)", "lga", {}, paper="Ours (W=256, K=16)"),
             Row("Ours (W=512, K=8)", "lga", {"window": "512", "k": "8"}, paper="Ours (W=512, K=8)"),
             Row("Ours (W=512, K=16)", "lga", {"window": "512"}, paper="Ours (W=512, K=16)"),
-        ), "LiDARWeather", THINGS6, "table2"),
+        ), "LiDARWeather", THINGS6, "table2", seeds=(0, 1, 2)),
         Study("components", "Components: circular padding C, local window L, Drop (Table III layout)",
               "synthetic-kitti", (
             Row("LiDARWeather", "lidarweather"),
             Row("SJ + lga's loss only (not in the paper)", "lga", {"drop": "false", "kappa": "0"}),
             _cld(True, False, False), _cld(False, True, False), _cld(True, True, False),
             _cld(True, False, True), _cld(False, True, True), _cld(False, False, True), _cld(True, True, True),
-        ), "LiDARWeather", THINGS6, "table3"),
+        ), "LiDARWeather", THINGS6, "table3", seeds=(0, 1, 2)),
         Study("synlidar", "Synthetic SynLiDAR-like -> STF-like (Table IV layout)", "synthetic-synlidar",
-              COMPARISON, "Source-only", CLASS_NAMES, "table4", ordering=ORDERING),
+              COMPARISON, "Source-only", CLASS_NAMES, "table4", ordering=ORDERING, seeds=(0, 1, 2)),
     )
 }  # fmt: skip
 
