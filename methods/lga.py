@@ -250,8 +250,10 @@ class LGA(Method):
             nxt[-1] = float(e.mean()) if len(e) else float(nxt[-1])
             reward = float(after[b] - before[b]) - p.gt_lambda * protected
             with torch.no_grad():
-                target = (reward + self.dqn.config.gamma * self.dqn.target(nxt[None]).max()).clamp(-10.0, 10.0)
-            td.append(F.smooth_l1_loss(self.dqn.q(state[None])[0, ratio], target))  # trains the adapter
+                target = (reward + self.dqn.config.gamma * self.dqn.target(nxt.cpu()[None]).max()).clamp(-10.0, 10.0)
+            # the Q-networks live on the CPU (RegionDQN); .cpu() is differentiable, so the TD loss still
+            # reaches the adapter on a GPU, and is the identity on the CPU
+            td.append(F.smooth_l1_loss(self.dqn.q(state.cpu()[None])[0, ratio], target))  # trains the adapter
             self._transitions.append((state.detach().cpu().numpy(), ratio, reward, nxt.cpu().numpy()))
         return {"before": l_before, "after": p.alpha * l_after, "entropy": p.eta * l_ent,
                 "adapter": torch.stack(td).mean()}  # fmt: skip
