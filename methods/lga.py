@@ -206,7 +206,7 @@ class LGA(Method):
             vr = torch.from_numpy(voxel_region).to(g.device)
             n_vox = torch.bincount(vr, minlength=len(rest)).clamp_min(1)[:, None].float()
             g_mean = torch.zeros(len(rest), g.shape[1], device=g.device).index_add_(0, vr, g) / n_vox
-            return self.dqn.greedy(torch.cat([g_mean, rest.to(g.device)], 1).cpu())
+            return self.dqn.greedy(torch.cat([g_mean.cpu(), rest], 1))  # the Q-network is on the CPU
 
     def training_step(self, step):
         p = self.params

@@ -279,6 +279,11 @@ def test_cli_errors_are_one_line(argv, message, capsys, tmp_path):
     assert len(err) == 1 and message in err[0]
 
 
+def test_regress_update_refuses_an_unknown_method_and_writes_nothing(capsys, tmp_path):
+    assert main(["regress", str(tmp_path / "records"), "--update", "lga", "nosuch"]) == 2
+    assert "unknown method 'nosuch'" in capsys.readouterr().err and not (tmp_path / "records").exists()
+
+
 def test_cli_lists_methods_backbones_and_presets(capsys):
     assert main(["methods"]) == 0 and "source_only" in capsys.readouterr().out
     assert main(["backbones"]) == 0 and "knn_window" in capsys.readouterr().out

@@ -62,3 +62,21 @@ def test_every_interval_the_readme_quotes_is_in_a_committed_table(regenerated):
     quoted = re.findall(r"[+-]\d+\.\d\d \[[+-]\d+\.\d\d, [+-]\d+\.\d\d\]", prose)
     tables = "".join(render(group, "markdown") for group in regenerated.values())
     assert quoted and [q for q in quoted if q not in tables] == []
+
+
+def test_the_readme_quotes_issue_5s_benchmark_figures_from_the_committed_bench_report():
+    """The README's Benchmarks section states each adapter target with its figure; each figure must be
+    the committed ``results/bench.md``'s (so a new benchmark run cannot leave stale prose behind)."""
+    import re
+
+    readme = (REPO / "README.md").read_text()
+    section = readme[readme.index("## Benchmarks") : readme.index("## CI regression")]
+    report = [line for line in (REPO / "results" / "bench.md").read_text().splitlines()
+              if "cues" in line or "-lga]" in line]  # fmt: skip
+    assert len(report) == 4  # pooled cues, raw-point cues, the lga step on two backbones
+    for line in report:
+        ratio = re.search(r"met: (\d+\.\d\d) x", line).group(1)
+        assert f"{ratio} x" in section, line
+        recall = re.search(r"recall (\d\.\d+)", line)
+        if recall:
+            assert f"recall {float(recall.group(1)):.2f}" in section, line

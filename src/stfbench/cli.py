@@ -248,11 +248,8 @@ def _regress(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from .engine.regress import TOLERANCE, check, update
-    from .methods import get_method
 
-    if args.update is not None:
-        for name in args.update:
-            get_method(name)  # an unknown name is refused before anything is rewritten
+    if args.update is not None:  # an unknown name is refused by update() before anything is written
         for path in update(Path(args.records), args.jobs, names=args.update or None):
             print(f"wrote {path}")
         return 0

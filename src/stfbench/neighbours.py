@@ -181,7 +181,8 @@ def _statistics(xyz, neighbours):  # pragma: no cover - compiled
 
 def local_statistics(xyz: np.ndarray, neighbours: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Window mean ``mu_i``, off-centre ``d1_i = ||p_i - mu_i||`` and spread ``d2_i = mean_k ||p_k - mu_i||``
-    (float32 results, float64 sums; compiled, ten times numpy's gather-based cost on 120k points)."""
+    (float32 results, float64 sums). Compiled: on a 120k-point scan it took 0.013 s against 0.10 s for
+    the numpy gather it replaced (one measurement)."""
     return _statistics(np.ascontiguousarray(xyz, np.float32), np.ascontiguousarray(neighbours, np.int64))
 
 

@@ -10,13 +10,13 @@ complete record with the same config hash is reused unless ``--force``.
 from __future__ import annotations
 
 import hashlib
+import importlib.metadata
 import json
 import platform
 import subprocess
 from pathlib import Path
 from typing import Any
 
-import numba
 import numpy as np
 import torch
 
@@ -78,7 +78,7 @@ def environment(device: str, threads: int) -> dict[str, Any]:
         "python": platform.python_version(),
         "torch": torch.__version__,
         "numpy": np.__version__,
-        "numba": numba.__version__,  # compiles the adapter's window KNN (stfbench.neighbours)
+        "numba": importlib.metadata.version("numba"),  # compiles the window KNN; read, not imported
         "platform": platform.platform(),
         "processor": platform.processor() or platform.machine(),
         "machine": platform.machine(),
