@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from stfbench.geometry import project
 
@@ -37,15 +38,25 @@ def test_real_scan_projects_without_collisions_dominating(kitti_object_scan):
     assert 0 <= p.row.min() and p.row.max() <= 63
 
 
-def test_voxel_groups_match_unique_rows(rng):
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+@pytest.mark.parametrize("size", [0.05, 0.2, 0.5, 1.0])
+def test_voxel_groups_match_unique_rows(rng, dtype, size):
     from stfbench.geometry import group_means, voxel_groups
 
-    xyz = rng.normal(0, 3, (2000, 3))
-    index, counts, coords = voxel_groups(xyz, 0.5)
-    rows, inverse, row_counts = np.unique(np.floor(xyz / 0.5).astype(np.int64), axis=0, return_inverse=True,
+    xyz = rng.normal(0, 3, (5000, 3)).astype(dtype)
+    xyz[:500] = np.round(xyz[:500] / size) * size  # on the cell borders, where the precision of x / size shows
+    index, counts, coords = voxel_groups(xyz, size)
+    rows, inverse, row_counts = np.unique(np.floor(xyz / size).astype(np.int64), axis=0, return_inverse=True,
                                           return_counts=True)  # fmt: skip
     np.testing.assert_array_equal(coords, rows)
     np.testing.assert_array_equal(index, inverse.reshape(-1))
     np.testing.assert_array_equal(counts, row_counts)
     means = group_means(xyz, index, len(counts))
-    np.testing.assert_allclose(means[index[0]], xyz[index == index[0]].mean(0))
+    np.testing.assert_allclose(means[index[0]], xyz[index == index[0]].mean(0), rtol=1e-5)
+
+
+def test_voxel_groups_of_no_points():
+    from stfbench.geometry import voxel_groups
+
+    index, counts, coords = voxel_groups(np.zeros((0, 3), np.float32), 0.2)
+    assert index.shape == (0,) and counts.shape == (0,) and coords.shape == (0, 3)

@@ -40,13 +40,30 @@ def brute_force_window(xyz, k, window, circular):
     return out
 
 
+# (k, window): a band of fewer than k blocks (every candidate is sorted), and the default (the bound,
+# its bisection and the rank placement)
+SHAPES = [(8, 40), (16, 256)]
+
+
 @pytest.mark.parametrize("circular", [True, False])
-def test_the_window_knn_is_the_brute_force_band_search(rng, circular):
-    xyz = rng.normal(0, 5, (700, 3)).astype(np.float32)
-    fast, slow = window_knn(xyz, k=8, window=40, circular=circular), brute_force_window(xyz, 8, 40, circular)
+@pytest.mark.parametrize("k, window", SHAPES)
+def test_the_window_knn_is_the_brute_force_band_search(rng, circular, k, window):
+    xyz = rng.normal(0, 5, (1500, 3)).astype(np.float32)
+    fast, slow = window_knn(xyz, k, window, circular=circular), brute_force_window(xyz, k, window, circular)
     np.testing.assert_array_equal(fast, slow)  # same neighbours, same order: nearest first
     d = np.linalg.norm(xyz[fast] - xyz[:, None], axis=2)
     assert (np.diff(d, axis=1) >= 0).all()
+
+
+@pytest.mark.parametrize("circular", [True, False])
+@pytest.mark.parametrize("k, window", SHAPES)
+@pytest.mark.parametrize("extent", [3, 12])
+def test_ties_keep_the_band_order(rng, circular, k, window, extent):
+    """On an integer lattice most distances tie; equal distances keep the earlier position first. On the
+    small lattice (duplicates) the bound cannot be tightened, and more than 64 candidates survive it."""
+    xyz = rng.integers(-extent, extent + 1, (1500, 3)).astype(np.float32)
+    fast, slow = window_knn(xyz, k, window, circular=circular), brute_force_window(xyz, k, window, circular)
+    np.testing.assert_array_equal(fast, slow)
 
 
 def test_recall_against_the_exact_knn_on_kitti_like_scans(kitti_like):

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 
@@ -57,18 +58,75 @@ def project(xyz: np.ndarray, height: int = 64, width: int = 2048, fov_up: float 
     return Projection(row, col, index.reshape(height, width), r)
 
 
+@numba.njit(cache=True, nogil=True, boundscheck=False)
+def _voxel_keys(xyz, size):  # pragma: no cover - compiled
+    """One packed int64 key per point, lexicographic in the (x, y, z) cell, and the cells' low corner and
+    extent. ``floor(x / size)`` in the coordinates' own precision, as numpy computes it."""
+    n = xyz.shape[0]
+    cells = np.empty((n, 3), np.int64)
+    low = np.zeros(3, np.int64)
+    high = np.zeros(3, np.int64)
+    for i in range(n):
+        for a in range(3):
+            c = np.int64(np.floor(xyz[i, a] / size))
+            cells[i, a] = c
+            if i == 0 or c < low[a]:
+                low[a] = c
+            if i == 0 or c > high[a]:
+                high[a] = c
+    extent = high - low + 1
+    keys = np.empty(n, np.int64)
+    for i in range(n):
+        keys[i] = ((cells[i, 0] - low[0]) * extent[1] + cells[i, 1] - low[1]) * extent[2] + cells[i, 2] - low[2]
+    return keys, low, extent
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False)
+def _first_seen_groups(keys):  # pragma: no cover - compiled
+    """``(group of each key, the distinct keys)``, groups numbered in order of first appearance (an
+    open-addressing hash table with Fibonacci hashing and linear probing)."""
+    n = len(keys)
+    bits = 1
+    while (1 << bits) < 2 * n:
+        bits += 1
+    mask = (1 << bits) - 1
+    slot_key = np.empty(mask + 1, np.int64)
+    slot_id = np.full(mask + 1, -1, np.int64)
+    distinct = np.empty(n, np.int64)
+    ids = np.empty(n, np.int64)
+    m = 0
+    for i in range(n):
+        key = keys[i]
+        h = ((key * np.int64(-7046029254386353131)) >> np.int64(64 - bits)) & mask
+        while slot_id[h] >= 0 and slot_key[h] != key:
+            h = (h + 1) & mask
+        if slot_id[h] < 0:
+            slot_key[h], slot_id[h] = key, m
+            distinct[m] = key
+            m += 1
+        ids[i] = slot_id[h]
+    return ids, distinct[:m]
+
+
 def voxel_groups(xyz: np.ndarray, size: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Points grouped by cubic voxel of ``size`` metres: ``(voxel of each point, points per voxel, voxel
-    integer coordinates)``, voxels in lexicographic (x, y, z) order. Each voxel is one packed int64 key,
-    so this is a 1-D ``unique`` (``unique(axis=0)`` on the coordinate rows is about ten times slower)."""
-    cells = np.floor(np.asarray(xyz) / size).astype(np.int64)
-    low = cells.min(0) if len(cells) else np.zeros(3, np.int64)
-    shifted = cells - low
-    extent = shifted.max(0) + 1 if len(cells) else np.ones(3, np.int64)
-    keys = (shifted[:, 0] * extent[1] + shifted[:, 1]) * extent[2] + shifted[:, 2]
-    uniq, index, counts = np.unique(keys, return_inverse=True, return_counts=True)
+    integer coordinates)``, voxels in lexicographic (x, y, z) order: the result of ``np.unique(floor(xyz /
+    size), axis=0, return_inverse=True, return_counts=True)``. Each voxel is one packed int64 key, grouped
+    by a hash table in one pass, and only the distinct keys are sorted (``np.unique`` of the keys sorted
+    all points: 10 ms against 2.5 ms on a 120k-point scan, one measurement)."""
+    xyz = np.asarray(xyz)
+    if xyz.dtype not in (np.float32, np.float64):
+        xyz = xyz.astype(np.float64)
+    keys, low, extent = _voxel_keys(xyz, xyz.dtype.type(size))
+    ids, distinct = _first_seen_groups(keys)
+    order = np.argsort(distinct)
+    rank = np.empty(len(distinct), np.int64)
+    rank[order] = np.arange(len(distinct))
+    index = rank[ids]
+    uniq = distinct[order]
+    counts = np.bincount(index, minlength=len(uniq))
     coords = np.stack([uniq // (extent[1] * extent[2]), (uniq // extent[2]) % extent[1], uniq % extent[2]], 1) + low
-    return index.reshape(-1), counts, coords
+    return index, counts, coords
 
 
 def group_means(values: np.ndarray, index: np.ndarray, n_groups: int) -> np.ndarray:

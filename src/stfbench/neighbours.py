@@ -14,11 +14,14 @@ index bug of the released code: a candidate's sorted index is taken as ``clamp(s
 The search is a small compiled kernel (numba), because the selection is what costs: numpy's
 ``argpartition`` over the ``2 window + 1`` candidates of every query took 0.19 s of a 120k-point scan's
 0.4 s, slower than building and querying a kd-tree. Per query the kernel computes the squared distances
-of its band (vectorised), takes the minimum of each block of 16 candidates, and bounds the k-th distance
-by the k-th smallest block minimum ``T`` (k distinct candidates lie at or below it); only candidates
-``<= T`` (23 of 513 on average on KITTI-like scans) go through an insertion sort. The result is exact
-for the window, sorted by distance (ties: the earlier sorted position first) and independent of how the
-work is split.
+of its band (vectorised) and bounds the k-th distance: first by the k-th smallest minimum of the blocks
+of 16 candidates ``T`` (k distinct candidates lie at or below it), then by bisecting ``[0, T]`` while a
+half still holds k candidates and more than 20 lie under the bound (at most 10 halvings). The candidates
+under the bound (about 20) are placed by counting their ranks, branch-free; where more than 64 remain,
+by an insertion sort. Measured on a 22.8k-point pooled scan: the distances are 4 ms of it, the
+selection 15 ms (it was 25 ms with the first bound and an insertion sort alone; one measurement). The
+result is exact for the window, sorted by distance (ties: the earlier sorted position first) and
+independent of how the work is split.
 
 Exact global KNN (TripleMixer's geometry mixer, used when the local window is off: component L off):
 ``scipy.spatial.cKDTree``.
@@ -31,7 +34,10 @@ import numpy as np
 
 from .errors import StfbenchError
 
-_BLOCK = 16  # candidates per block of the k-th-distance bound
+_BLOCK = 16  # candidates per block of the first bound
+_TIGHT = 20  # the bound is bisected while more candidates than this lie under it ...
+_BISECTIONS = 10  # ... at most this many times
+_RANKED = 64  # up to this many survivors are placed by rank counting, more by insertion
 
 
 def azimuth_order(xyz: np.ndarray) -> np.ndarray:
@@ -58,20 +64,41 @@ def _insert(best, arg, filled, k, d, m):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True, nogil=True, boundscheck=False)
-def _band_knn(x, y, z, n, k, lo, hi, circular):  # pragma: no cover - compiled
-    """Unwrapped sorted positions ``(n, k)`` of each query's ``k`` nearest among offsets ``lo..hi``.
+def _rank(values, count, a):  # pragma: no cover - compiled
+    """Rank of ``values[a]`` among ``values[:count]``, ties broken by position (branch-free, vectorised)."""
+    va, r = values[a], 0
+    for b in range(count):
+        vb = values[b]
+        r += (vb < va) | ((vb == va) & (b < a))
+    return r
 
-    ``x, y, z``: the azimuth-sorted coordinates padded so that row ``r`` holds position ``r + lo``.
+
+@numba.njit(cache=True, nogil=True, boundscheck=False)
+def _count_at_most(values, t):  # pragma: no cover - compiled
+    c = 0
+    for m in range(len(values)):
+        c += values[m] <= t
+    return c
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False)
+def _band_knn(x, y, z, order, k, lo, hi, circular, released_pad):  # pragma: no cover - compiled
+    """``(n, k)`` neighbours (original indices, nearest first) of every point among the sorted offsets
+    ``lo..hi`` of it. ``x, y, z``: the azimuth-sorted coordinates, padded so that row ``r`` holds sorted
+    position ``r + lo``; ``order``: the original index of each sorted position; ``released_pad >= 0``
+    maps candidates the released way (see :func:`window_knn`).
     """
+    n = len(order)
     width = hi - lo + 1
     blocks = (width + _BLOCK - 1) // _BLOCK
     inf = np.float32(np.inf)
     dist = np.full(blocks * _BLOCK, inf, np.float32)
     mins = np.empty(blocks, np.float32)
     survivors = np.empty(blocks * _BLOCK, np.int64)
+    kept = np.empty(blocks * _BLOCK, np.float32)
     best, arg = np.empty(k, np.float32), np.empty(k, np.int64)
-    bound, unused = np.empty(k, np.float32), np.empty(k, np.int64)
-    pos = np.empty((n, k), np.int64)
+    offsets = np.empty(k, np.int64)
+    out = np.empty((n, k), np.int64)
     for j in range(n):
         qx, qy, qz = x[j - lo], y[j - lo], z[j - lo]
         for m in range(width):  # candidate m is position j + lo + m, padded row j + m
@@ -83,28 +110,51 @@ def _band_knn(x, y, z, n, k, lo, hi, circular):  # pragma: no cover - compiled
                 dist[m] = inf
             for m in range(max(0, n - j - lo), width):
                 dist[m] = inf
+        # the bound t: k candidates lie at or below it, so the k nearest do too
         for b in range(blocks):
             v = dist[b * _BLOCK]
             for m in range(b * _BLOCK + 1, (b + 1) * _BLOCK):
                 v = min(v, dist[m])
             mins[b] = v
-        filled = 0
-        for b in range(blocks):
-            filled = _insert(bound, unused, filled, k, mins[b], b)
-        t = bound[k - 1] if filled == k else inf
+        t = inf
+        for b in range(blocks if blocks >= k else 0):  # the k-th smallest block minimum
+            if _rank(mins, blocks, b) == k - 1:
+                t = mins[b]
+        if t < inf:  # bisect [0, t] while it keeps k candidates and holds many more
+            under, low = _count_at_most(dist, t), np.float32(0.0)
+            for _ in range(_BISECTIONS):
+                if under <= _TIGHT:
+                    break
+                mid = np.float32(0.5) * (low + t)
+                c = _count_at_most(dist, mid)
+                if c >= k:
+                    t, under = mid, c
+                else:
+                    low = mid
         count = 0
         for b in range(blocks):
             if mins[b] <= t:
                 for m in range(b * _BLOCK, (b + 1) * _BLOCK):
-                    survivors[count] = m
+                    survivors[count], kept[count] = m, dist[m]
                     count += dist[m] <= t
-        filled = 0
-        for c in range(count):
-            m = survivors[c]
-            filled = _insert(best, arg, filled, k, dist[m], m)
+        if count <= _RANKED:
+            for a in range(count):
+                r = _rank(kept, count, a)
+                if r < k:
+                    offsets[r] = survivors[a]
+        else:
+            filled = 0
+            for c in range(count):
+                filled = _insert(best, arg, filled, k, kept[c], survivors[c])
+            offsets[:] = arg
         for i in range(k):
-            pos[j, i] = j + lo + arg[i]
-    return pos
+            position = j + lo + offsets[i]
+            if released_pad >= 0:
+                position = min(max(position + released_pad, 0), n - 1)
+            else:
+                position = (position + n) % n
+            out[order[j], i] = order[position]
+    return out
 
 
 def window_knn(
@@ -130,14 +180,8 @@ def window_knn(
     s = xyz[order]
     padded = np.concatenate([s[n + lo :], s, s[:hi]])  # row r holds sorted position r + lo
     x, y, z = (np.ascontiguousarray(padded[:, i]) for i in range(3))
-    pos = _band_knn(x, y, z, n, k, lo, hi, circular)
-    if mapping == "released":  # the released code's mapping: shifted by the padding, no wrap
-        idx = np.clip(pos + pad, 0, n - 1)
-    else:
-        idx = pos % n
-    out = np.empty((n, k), np.int64)
-    out[order] = order[idx]
-    return out
+    # the released code's mapping: shifted by the padding, no wrap
+    return _band_knn(x, y, z, order, k, lo, hi, circular, pad if mapping == "released" else -1)
 
 
 def global_knn(xyz: np.ndarray, k: int = 16) -> np.ndarray:
