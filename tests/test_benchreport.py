@@ -20,6 +20,9 @@ DATA = {"benchmarks": [
     bench("step[lga]", 0.90, compare_to="step[lidarweather]", target_ratio=1.15, target="lga <= 1.15 x"),
     bench("cues", 0.10, compare_to="kd", target_ratio=1.0, target="no slower", recall=0.75),
     bench("kd", 0.20),
+    bench("pair[rangeunet]", 1.5, ratio=1.2, ratio_to="lidarweather", target_ratio=1.15, target="lga <= 1.15 x",
+          lga_s=0.8),
+    bench("pair[minkunet]", 12.0, ratio=1.05, ratio_to="lidarweather", target_ratio=1.15, target="lga <= 1.15 x"),
 ], "machine_info": {"cpu": {"brand_raw": "test cpu", "count": 2}, "python_version": "3.11"}}  # fmt: skip
 
 
@@ -29,6 +32,11 @@ def test_each_benchmark_is_judged_against_its_target():
     assert verdicts["step[lga]"] == "NOT met: 1.50 x lidarweather"
     assert verdicts["cues"] == "met: 0.50 x kd"
     assert "recall 0.75" in next(r[3] for r in rows(DATA) if r[0] == "cues")
+    # a ratio the benchmark measured itself (interleaved rounds) is judged as it stands, not against a mean
+    assert verdicts["pair[rangeunet]"] == "NOT met: 1.20 x lidarweather"
+    assert verdicts["pair[minkunet]"] == "met: 1.05 x lidarweather"
+    pair = next(r[3] for r in rows(DATA) if r[0] == "pair[rangeunet]")
+    assert "lga_s 0.8" in pair and "ratio_to" not in pair  # the verdict says it
     assert "test cpu, 2 cores" in markdown(DATA)
 
 

@@ -1,8 +1,10 @@
 """``results/bench.md`` from pytest-benchmark's JSON: every benchmark's time next to its target.
 
-A target is an absolute time (``extra_info["target_s"]``) or a ratio to another benchmark of the same
-run (``compare_to`` and ``target_ratio``: at most that many times the other's mean); both were
-measured side by side on the same machine. The report states the machine and never hides a miss.
+A target is an absolute time (``extra_info["target_s"]``), a ratio to another benchmark of the same
+run (``compare_to`` and ``target_ratio``: at most that many times the other's mean), or a ratio the
+benchmark measured itself in interleaved rounds (``ratio`` against ``ratio_to``, and ``target_ratio``),
+which a drift of the machine's speed between benchmarks cannot bias. All were measured on the same
+machine in the same run. The report states the machine and never hides a miss.
 """
 
 from __future__ import annotations
@@ -40,6 +42,10 @@ def rows(data: dict[str, Any]) -> list[tuple[str, str, str, str, str]]:
             verdict = (
                 "met" if mean <= info["target_s"] else "NOT met"
             ) + f" ({_seconds(mean)} vs {_seconds(info['target_s'])})"
+        elif "ratio" in info:
+            verdict = f"{info['ratio']:.2f} x {info.get('ratio_to', '?')}"
+            if info.get("target_ratio") is not None:
+                verdict = ("met: " if info["ratio"] <= info["target_ratio"] else "NOT met: ") + verdict
         elif "compare_to" in info:
             ref = by_name.get(info["compare_to"])
             if ref is None:
@@ -50,7 +56,7 @@ def rows(data: dict[str, Any]) -> list[tuple[str, str, str, str, str]]:
                 if info.get("target_ratio") is not None:
                     verdict = ("met: " if ratio <= info["target_ratio"] else "NOT met: ") + verdict
         extra = [f"{k} {v:.3g}" if isinstance(v, float) else f"{k} {v}" for k, v in info.items()
-                 if k not in ("target", "target_s", "compare_to", "target_ratio")]  # fmt: skip
+                 if k not in ("target", "target_s", "compare_to", "target_ratio", "ratio", "ratio_to")]  # fmt: skip
         if extra:
             goal += f" ({', '.join(extra)})" if goal else ", ".join(extra)
         out.append((b["fullname"].split("::")[-1] if "fullname" in b else b["name"], _seconds(mean),
@@ -66,7 +72,8 @@ def markdown(data: dict[str, Any]) -> str:
     head = (f"# Benchmarks\n\n{data.get('datetime', '')}; {m.get('cpu', {}).get('brand_raw', m.get('processor', ''))}, "
             f"{m.get('cpu', {}).get('count', '?')} cores, Python {m.get('python_version', '?')}; commit "
             f"{str(commit.get('id', '?'))[:10]}{' (dirty)' if commit.get('dirty') else ''}. One thread per benchmark; "
-            "ratios compare benchmarks of this same run. Timing never fails a test.\n\n")  # fmt: skip
+            "ratios compare benchmarks of this same run, or rounds interleaved within one. "
+            "Timing never fails a test.\n\n")  # fmt: skip
     table = tabulate(rows(data), headers=("benchmark", "mean", "min", "target", "verdict"), tablefmt="github")
     return head + table + "\n"
 

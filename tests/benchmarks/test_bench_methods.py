@@ -12,6 +12,7 @@ steps (a run explores about a fifth of its steps).
 from __future__ import annotations
 
 import dataclasses
+import time
 
 import numpy as np
 import pytest
@@ -64,15 +65,40 @@ def _step(name, batch, backbone_name="rangeunet"):
     return one, backbone
 
 
+ROUNDS = {"rangeunet": 5, "minkunet": 3}
+
+
 @pytest.mark.parametrize("name", ["source_only", "lidarweather", "lga"])
 @pytest.mark.parametrize("backbone_name", list(BACKBONES))
-def test_training_step_per_method(benchmark, target, batch, backbone_name, name):
-    if name == "lga":
-        target(None, f"one greedy lga step at most 1.15 x one greedy lidarweather (learned) step, {backbone_name}",
-               f"test_training_step_per_method[{backbone_name}-lidarweather]", 1.15)  # fmt: skip
+def test_training_step_per_method(benchmark, batch, backbone_name, name):
+    """Each method's step on its own (absolute times; #5's ratio is the interleaved benchmark's)."""
     one, _ = _step(name, batch, backbone_name)
     one()
-    benchmark.pedantic(one, rounds=5 if backbone_name == "rangeunet" else 3, iterations=1)
+    benchmark.pedantic(one, rounds=ROUNDS[backbone_name], iterations=1)
+
+
+@pytest.mark.parametrize("backbone_name", list(BACKBONES))
+def test_lga_step_against_lidarweather_interleaved(benchmark, target, batch, backbone_name):
+    """#5's step target, measured in pairs: every round times one lidarweather step and then one lga
+    step, so a drift of this machine's speed (10-40 % between benchmarks here) falls on both; the ratio
+    is of the two medians. The benchmark's own time is the pair's."""
+    target(None, f"one greedy lga step at most 1.15 x one greedy lidarweather (learned) step, {backbone_name}, "
+           "interleaved pairs", ratio=1.15)  # fmt: skip
+    steps = {name: _step(name, batch, backbone_name)[0] for name in ("lidarweather", "lga")}
+    times: dict[str, list[float]] = {name: [] for name in steps}
+    for one in steps.values():
+        one()
+
+    def pair():
+        for name, one in steps.items():
+            start = time.perf_counter()
+            one()
+            times[name].append(time.perf_counter() - start)
+
+    benchmark.pedantic(pair, rounds=2 * ROUNDS[backbone_name] if backbone_name == "rangeunet" else 3, iterations=1)
+    medians = {name: float(np.median(t)) for name, t in times.items()}
+    benchmark.extra_info.update(lidarweather_s=medians["lidarweather"], lga_s=medians["lga"], ratio_to="lidarweather",
+                                ratio=medians["lga"] / medians["lidarweather"])  # fmt: skip
 
 
 @pytest.mark.parametrize("name", sorted(methods()))
