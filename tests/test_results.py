@@ -72,7 +72,7 @@ def test_the_readme_quotes_issue_5s_benchmark_figures_from_the_committed_bench_r
     readme = (REPO / "README.md").read_text()
     section = readme[readme.index("## Benchmarks") : readme.index("## CI regression")]
     report = [line for line in (REPO / "results" / "bench.md").read_text().splitlines()
-              if "cues" in line or "interleaved" in line]  # fmt: skip
+              if line.startswith("| test_") and ("cues" in line or "interleaved" in line)]  # fmt: skip
     assert len(report) == 4  # pooled cues, raw-point cues, the lga step on two backbones
     for line in report:
         ratio = re.search(r"met: (\d+\.\d\d) x", line).group(1)
