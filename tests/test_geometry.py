@@ -60,3 +60,12 @@ def test_voxel_groups_of_no_points():
 
     index, counts, coords = voxel_groups(np.zeros((0, 3), np.float32), 0.2)
     assert index.shape == (0,) and counts.shape == (0,) and coords.shape == (0, 3)
+
+
+def test_voxel_groups_refuse_an_extent_that_overflows_the_key():
+    from stfbench.errors import StfbenchError
+    from stfbench.geometry import voxel_groups
+
+    xyz = np.array([[0.0, 0.0, 0.0], [1e7, 1e7, 1e7]])
+    with pytest.raises(StfbenchError, match="64-bit key"):
+        voxel_groups(xyz, 0.01)

@@ -13,6 +13,8 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
+from .errors import StfbenchError
+
 
 @dataclass(frozen=True)
 class Projection:
@@ -118,6 +120,9 @@ def voxel_groups(xyz: np.ndarray, size: float) -> tuple[np.ndarray, np.ndarray, 
     if xyz.dtype not in (np.float32, np.float64):
         xyz = xyz.astype(np.float64)
     keys, low, extent = _voxel_keys(xyz, xyz.dtype.type(size))
+    if float(extent[0]) * float(extent[1]) * float(extent[2]) >= 2.0**63:
+        raise StfbenchError(f"voxel grouping: {size} m voxels over {extent.tolist()} cells do not fit a 64-bit key; "
+                            "are there far outlier points?")  # fmt: skip
     ids, distinct = _first_seen_groups(keys)
     order = np.argsort(distinct)
     rank = np.empty(len(distinct), np.int64)
