@@ -36,9 +36,11 @@ def batch():
 BACKBONES = {"rangeunet": {}, "minkunet": {"voxel": 0.05, "cr": 0.5}}
 
 
-def _step(name, batch, backbone_name="rangeunet"):
+def _step(name, batch, backbone_name="rangeunet", params=None, same_augmentation=False):
+    """A closure that runs one training step of ``name`` (a fresh augmentation each call, or the first
+    one every time with ``same_augmentation``), and the backbone."""
     torch.set_num_threads(1)
-    config = {"seed": 0, "method": name, "params": {}, "backbone": backbone_name,
+    config = {"seed": 0, "method": name, "params": params or {}, "backbone": backbone_name,
               "backbone_params": BACKBONES[backbone_name]}  # fmt: skip
     if backbone_name == "minkunet":
         batch = [s.subset(np.random.default_rng(0).choice(len(s), 20_000, replace=False)) for s in batch]
@@ -52,7 +54,7 @@ def _step(name, batch, backbone_name="rangeunet"):
     it = {"n": 0}
 
     def one():
-        rng = np.random.default_rng(it["n"])
+        rng = np.random.default_rng(0 if same_augmentation else it["n"])
         scans = [method.augment(s, rng, batch) for s in batch[:2]]
         step = Step(backbone, scans, it["n"], 40, rng, torch.device("cpu"), batch)
         loss = sum(method.training_step(step).values())
@@ -77,6 +79,26 @@ def test_training_step_per_method(benchmark, batch, backbone_name, name):
     benchmark.pedantic(one, rounds=ROUNDS[backbone_name], iterations=1)
 
 
+def _interleaved(benchmark, steps, rounds):
+    """Time the ``steps`` (name -> closure) in turn, once each per round; record their medians and the
+    ratio of the last one's to the first one's (``ratio``, ``ratio_to``)."""
+    times: dict[str, list[float]] = {name: [] for name in steps}
+    for one in steps.values():
+        one()
+
+    def each():
+        for name, one in steps.items():
+            start = time.perf_counter()
+            one()
+            times[name].append(time.perf_counter() - start)
+
+    benchmark.pedantic(each, rounds=rounds, iterations=1)
+    medians = {name: float(np.median(t)) for name, t in times.items()}
+    (first, base), *_, (last, top) = medians.items()
+    benchmark.extra_info.update({f"{name}_s": m for name, m in medians.items()})
+    benchmark.extra_info.update(ratio_to=first, ratio=top / base)
+
+
 @pytest.mark.parametrize("backbone_name", list(BACKBONES))
 def test_lga_step_against_lidarweather_interleaved(benchmark, target, batch, backbone_name):
     """#5's step target, measured in pairs: every round times one lidarweather step and then one lga
@@ -85,20 +107,60 @@ def test_lga_step_against_lidarweather_interleaved(benchmark, target, batch, bac
     target(None, f"one greedy lga step at most 1.15 x one greedy lidarweather (learned) step, {backbone_name}, "
            "interleaved pairs", ratio=1.15)  # fmt: skip
     steps = {name: _step(name, batch, backbone_name)[0] for name in ("lidarweather", "lga")}
-    times: dict[str, list[float]] = {name: [] for name in steps}
-    for one in steps.values():
-        one()
+    _interleaved(benchmark, steps, rounds=2 * ROUNDS[backbone_name] if backbone_name == "rangeunet" else 3)
 
-    def pair():
-        for name, one in steps.items():
-            start = time.perf_counter()
-            one()
-            times[name].append(time.perf_counter() - start)
 
-    benchmark.pedantic(pair, rounds=2 * ROUNDS[backbone_name] if backbone_name == "rangeunet" else 3, iterations=1)
-    medians = {name: float(np.median(t)) for name, t in times.items()}
-    benchmark.extra_info.update(lidarweather_s=medians["lidarweather"], lga_s=medians["lga"], ratio_to="lidarweather",
-                                ratio=medians["lga"] / medians["lidarweather"])  # fmt: skip
+def _cached_geometry(lga_module):
+    real, cache = lga_module.geometry, {}
+
+    def geometry(scan, params):
+        key = (scan.xyz.tobytes(), params)
+        if key not in cache:
+            cache[key] = real(scan, params)
+        return cache[key]
+
+    return geometry
+
+
+def _memoised_choice(lga_class):
+    real, memo = lga_class._choose, {}
+
+    def choose(self, voxel_region, rest, inputs, rng):
+        key = voxel_region.tobytes()
+        if key not in memo:
+            memo[key] = real(self, voxel_region, rest, inputs, rng)
+        else:
+            self.dqn.explore(len(rest), rng)  # the same draw as a real choice
+        return memo[key]
+
+    return choose
+
+
+# Where lga's rangeunet step time goes (#5): both steps see the same augmentation every round, so the
+# geometry can be cached and the greedy choice memoised; and what other pooling or window sizes cost.
+PARTS = {
+    "as is": ({}, False, False),
+    "geometry cached": ({}, True, False),
+    "geometry cached, choice memoised": ({}, True, True),
+    "pool=0.3": ({"pool": 0.3}, False, False),
+    "pool=0.4": ({"pool": 0.4}, False, False),
+    "window=128": ({"window": 128}, False, False),
+}
+
+
+@pytest.mark.parametrize("part", list(PARTS))
+def test_lga_step_parts_interleaved(benchmark, target, batch, monkeypatch, part):
+    import stfbench_methods.lga as lga_module
+
+    params, cache_geometry, memoise_choice = PARTS[part]
+    target(None, f"lga step against lidarweather, rangeunet, same augmentation every step: {part}")
+    if cache_geometry:
+        monkeypatch.setattr(lga_module, "geometry", _cached_geometry(lga_module))
+    if memoise_choice:
+        monkeypatch.setattr(lga_module.LGA, "_choose", _memoised_choice(lga_module.LGA))
+    steps = {"lidarweather": _step("lidarweather", batch, same_augmentation=True)[0],
+             "lga": _step("lga", batch, params=params, same_augmentation=True)[0]}  # fmt: skip
+    _interleaved(benchmark, steps, rounds=6)
 
 
 @pytest.mark.parametrize("name", sorted(methods()))
