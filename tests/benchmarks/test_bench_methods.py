@@ -79,24 +79,27 @@ def test_training_step_per_method(benchmark, batch, backbone_name, name):
     benchmark.pedantic(one, rounds=ROUNDS[backbone_name], iterations=1)
 
 
-def _interleaved(benchmark, steps, rounds):
-    """Time the ``steps`` (name -> closure) in turn, once each per round; record their medians and the
-    ratio of the last one's to the first one's (``ratio``, ``ratio_to``)."""
-    times: dict[str, list[float]] = {name: [] for name in steps}
-    for one in steps.values():
-        one()
+def _interleaved(benchmark, calls, rounds):
+    """Time the ``calls`` (name -> closure) in turn, once each per round; record their medians and the
+    ratio of the slowest other one's to the first one's (``ratio``, ``ratio_to``, ``slowest``)."""
+    times: dict[str, list[float]] = {name: [] for name in calls}
+    for call in calls.values():
+        call()
 
     def each():
-        for name, one in steps.items():
+        for name, call in calls.items():
             start = time.perf_counter()
-            one()
+            call()
             times[name].append(time.perf_counter() - start)
 
     benchmark.pedantic(each, rounds=rounds, iterations=1)
     medians = {name: float(np.median(t)) for name, t in times.items()}
-    (first, base), *_, (last, top) = medians.items()
+    first, *others = medians
+    slowest = max(others, key=medians.__getitem__)
     benchmark.extra_info.update({f"{name}_s": m for name, m in medians.items()})
-    benchmark.extra_info.update(ratio_to=first, ratio=top / base)
+    benchmark.extra_info.update(ratio_to=first, ratio=medians[slowest] / medians[first])
+    if len(others) > 1:
+        benchmark.extra_info["slowest"] = slowest
 
 
 @pytest.mark.parametrize("backbone_name", list(BACKBONES))
@@ -160,14 +163,15 @@ def test_lga_step_parts_interleaved(benchmark, target, batch, monkeypatch, part)
         monkeypatch.setattr(lga_module.LGA, "_choose", _memoised_choice(lga_module.LGA))
     steps = {"lidarweather": _step("lidarweather", batch, same_augmentation=True)[0],
              "lga": _step("lga", batch, params=params, same_augmentation=True)[0]}  # fmt: skip
-    _interleaved(benchmark, steps, rounds=6)
+    _interleaved(benchmark, steps, rounds=8)
 
 
-@pytest.mark.parametrize("name", sorted(methods()))
-def test_deployed_inference_is_the_same_for_every_method(benchmark, target, batch, name):
-    target(None, "inference time of the deployed model equal to source_only's (within 10 % timing noise)",
-           "test_deployed_inference_is_the_same_for_every_method[source_only]", 1.1)  # fmt: skip
-    _, backbone = _step(name, batch)
-    model = backbone.eval()
-    preds = benchmark.pedantic(lambda: model.predict(batch[:1]), rounds=3, iterations=1)
-    assert len(preds[0]) == len(batch[0])
+def test_deployed_inference_is_the_same_for_every_method(benchmark, target, batch):
+    """Every method's deployed model predicts one scan in turn, once per round (interleaved, like the
+    steps: separate benchmarks of these identical models differed by up to 20 %)."""
+    target(None, "inference time of every method's deployed model equal to source_only's (within 10 % timing "
+           "noise), interleaved", ratio=1.1)  # fmt: skip
+    names = ["source_only", *sorted(set(methods()) - {"source_only"})]
+    models = {name: _step(name, batch)[1].eval() for name in names}
+    assert all(len(m.predict(batch[:1])[0]) == len(batch[0]) for m in models.values())
+    _interleaved(benchmark, {name: (lambda m=m: m.predict(batch[:1])) for name, m in models.items()}, rounds=10)
