@@ -65,17 +65,18 @@ def test_every_interval_the_readme_quotes_is_in_a_committed_table(regenerated):
 
 
 def test_the_readme_quotes_issue_5s_benchmark_figures_from_the_committed_bench_report():
-    """The README's Benchmarks section states each adapter target with its figure; each figure must be
-    the committed ``results/bench.md``'s (so a new benchmark run cannot leave stale prose behind)."""
+    """The README's Benchmarks section states each of #5's figures (the adapter cues with their recall,
+    the lga step on two backbones and in parts, the inference); each must be the committed
+    ``results/bench.md``'s (so a new benchmark run cannot leave stale prose behind)."""
     import re
 
     readme = (REPO / "README.md").read_text()
     section = readme[readme.index("## Benchmarks") : readme.index("## CI regression")]
-    report = [line for line in (REPO / "results" / "bench.md").read_text().splitlines()
-              if line.startswith("| test_") and ("cues" in line or "interleaved" in line)]  # fmt: skip
-    assert len(report) == 4  # pooled cues, raw-point cues, the lga step on two backbones
+    rows = [line for line in (REPO / "results" / "bench.md").read_text().splitlines() if line.startswith("| test_")]
+    report = [line for line in rows if any(word in line for word in ("cues", "interleaved", "inference"))]
+    assert len(report) == 11  # two cue rows, the step on two backbones, six parts, the inference
     for line in report:
-        ratio = re.search(r"met: (\d+\.\d\d) x", line).group(1)
+        ratio = re.search(r"\| (?:(?:NOT )?met: )?(\d+\.\d\d) x [\w]+ +\|$", line).group(1)
         assert f"{ratio} x" in section, line
         recall = re.search(r"recall (\d\.\d+)", line)
         if recall:

@@ -1,5 +1,5 @@
-"""One training step per method, measured side by side on the same batch (two 120k-point KITTI-like
-scans, one thread), and the deployed model's inference time, which must not depend on the method.
+"""One training step per method on the same batch (two 120k-point KITTI-like scans, one thread), and
+the deployed model's inference time, which must not depend on the method.
 
 The step is measured on two backbones: the study's ``rangeunet`` (64 x 512, the ``ci`` preset's), and
 the papers' MinkUNet (0.05 m voxels, half width, on 20k-point subsamples of the same scans, as in the
@@ -7,7 +7,10 @@ backbone benchmark: a full-scan MinkUNet step takes 20-40 s on one core and vari
 rounds), where lga's adapter was claimed to be light. Epsilon is set to 0 for both DQN methods, so
 every step is greedy: the worst case for ``lga``, whose all-region adapter pass runs only on greedy
 steps (a run explores about a fifth of its steps).
-"""
+
+Ratios are measured interleaved (each round runs one call of each, the ratio is of the medians),
+because this machine's speed drifts between benchmarks by more than the targets' margins. The parts
+benchmark says where lga's rangeunet step time goes."""
 
 from __future__ import annotations
 
