@@ -81,3 +81,20 @@ def test_the_readme_quotes_issue_5s_benchmark_figures_from_the_committed_bench_r
         recall = re.search(r"recall (\d\.\d+)", line)
         if recall:
             assert f"recall {float(recall.group(1)):.2f}" in section, line
+
+
+def test_the_readme_names_every_target_the_committed_bench_report_misses():
+    import re
+
+    readme = (REPO / "README.md").read_text()
+    section = readme[readme.index("## Benchmarks") : readme.index("## CI regression")]
+    rows = [line for line in (REPO / "results" / "bench.md").read_text().splitlines() if line.startswith("| test_")]
+    missed = [line for line in rows if "NOT met" in line]
+    words = ["no", "one", "two", "three", "four", "five", "six"]
+    assert f"misses {words[len(missed)]} target" in section
+    for line in missed:
+        absolute = re.search(r"NOT met \((\d+\.\d) ms vs (\d+\.\d) ms\)", line)
+        if absolute:  # quoted as "A ms against B ms"
+            assert f"{absolute.group(1)} ms against {float(absolute.group(2)):g} ms" in section, line
+        else:
+            assert "**not met**" in section, line
