@@ -4,6 +4,7 @@ README shows exactly those tables, and the study used one schedule for every run
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import pytest
@@ -55,8 +56,6 @@ def test_every_committed_record_is_complete_and_from_a_committed_commit():
 
 def test_every_interval_the_readme_quotes_is_in_a_committed_table(regenerated):
     """The README's prose quotes differences like ``+2.39 [+1.21, +3.46]``; each must be measured."""
-    import re
-
     readme = (REPO / "README.md").read_text()
     prose = readme[readme.index("**What reproduces and what does not") :]
     quoted = re.findall(r"[+-]\d+\.\d\d \[[+-]\d+\.\d\d, [+-]\d+\.\d\d\]", prose)
@@ -64,15 +63,19 @@ def test_every_interval_the_readme_quotes_is_in_a_committed_table(regenerated):
     assert quoted and [q for q in quoted if q not in tables] == []
 
 
+def _benchmarks_section_and_report_rows() -> tuple[str, list[str]]:
+    """The README's Benchmarks section, and the table rows of the committed ``results/bench.md``."""
+    readme = (REPO / "README.md").read_text()
+    section = readme[readme.index("## Benchmarks") : readme.index("## CI regression")]
+    rows = [line for line in (REPO / "results" / "bench.md").read_text().splitlines() if line.startswith("| test_")]
+    return section, rows
+
+
 def test_the_readme_quotes_issue_5s_benchmark_figures_from_the_committed_bench_report():
     """The README's Benchmarks section states each of #5's figures (the adapter cues with their recall,
     the lga step on two backbones and in parts, the inference); each must be the committed
     ``results/bench.md``'s (so a new benchmark run cannot leave stale prose behind)."""
-    import re
-
-    readme = (REPO / "README.md").read_text()
-    section = readme[readme.index("## Benchmarks") : readme.index("## CI regression")]
-    rows = [line for line in (REPO / "results" / "bench.md").read_text().splitlines() if line.startswith("| test_")]
+    section, rows = _benchmarks_section_and_report_rows()
     report = [line for line in rows if any(word in line for word in ("cues", "interleaved", "inference"))]
     assert len(report) == 11  # two cue rows, the step on two backbones, six parts, the inference
     for line in report:
@@ -84,11 +87,7 @@ def test_the_readme_quotes_issue_5s_benchmark_figures_from_the_committed_bench_r
 
 
 def test_the_readme_names_every_target_the_committed_bench_report_misses():
-    import re
-
-    readme = (REPO / "README.md").read_text()
-    section = readme[readme.index("## Benchmarks") : readme.index("## CI regression")]
-    rows = [line for line in (REPO / "results" / "bench.md").read_text().splitlines() if line.startswith("| test_")]
+    section, rows = _benchmarks_section_and_report_rows()
     missed = [line for line in rows if "NOT met" in line]
     words = ["no", "one", "two", "three", "four", "five", "six"]
     assert f"misses {words[len(missed)]} target" in section

@@ -65,7 +65,7 @@ def _insert(best, arg, filled, k, d, m):  # pragma: no cover - compiled
 
 @numba.njit(cache=True, nogil=True, boundscheck=False)
 def _rank(values, count, a):  # pragma: no cover - compiled
-    """Rank of ``values[a]`` among ``values[:count]``, ties broken by position (branch-free, vectorised)."""
+    """Rank of ``values[a]`` among ``values[:count]``, ties broken by position (branch-free)."""
     va, r = values[a], 0
     for b in range(count):
         vb = values[b]
@@ -120,6 +120,7 @@ def _band_knn(x, y, z, order, k, lo, hi, circular, released_pad):  # pragma: no 
         for b in range(blocks if blocks >= k else 0):  # the k-th smallest block minimum
             if _rank(mins, blocks, b) == k - 1:
                 t = mins[b]
+                break
         if t < inf:  # bisect [0, t] while it keeps k candidates and holds many more
             under, low = _count_at_most(dist, t), np.float32(0.0)
             for _ in range(_BISECTIONS):

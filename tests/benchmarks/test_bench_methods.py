@@ -73,11 +73,11 @@ def _step(name, batch, backbone_name="rangeunet", params=None, same_augmentation
 ROUNDS = {"rangeunet": 5, "minkunet": 3}
 
 
-@pytest.mark.parametrize("name", ["source_only", "lidarweather", "lga"])
 @pytest.mark.parametrize("backbone_name", list(BACKBONES))
-def test_training_step_per_method(benchmark, batch, backbone_name, name):
-    """Each method's step on its own (absolute times; #5's ratio is the interleaved benchmark's)."""
-    one, _ = _step(name, batch, backbone_name)
+def test_training_step_source_only(benchmark, batch, backbone_name):
+    """The backbone's own step (two scans, one branch): what lidarweather and lga add to it is in the
+    interleaved benchmark's medians."""
+    one, _ = _step("source_only", batch, backbone_name)
     one()
     benchmark.pedantic(one, rounds=ROUNDS[backbone_name], iterations=1)
 
