@@ -9,14 +9,15 @@ dropout modules in every method, so the deployed network is the baseline's, exac
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
+from stfbench.config import param
 from stfbench.methods import Method
 
 
 @dataclass(frozen=True)
 class Params:
-    p: float = field(default=0.2, metadata={"help": "drop probability (SalsaNext's decoder rate)"})
+    p: float = param(0.2, "drop probability (SalsaNext's decoder rate)", ge=0, lt=1)
 
 
 class Dropout(Method):

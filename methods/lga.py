@@ -47,7 +47,7 @@ The default reproduces the paper; the released behaviour is available where it i
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
@@ -58,6 +58,7 @@ from torch import nn
 
 from stfbench import augment as A
 from stfbench import pointdrop as P
+from stfbench.config import param
 from stfbench.geometry import group_means, voxel_groups
 from stfbench.methods import Method
 from stfbench.neighbours import local_statistics, neighbourhoods
@@ -66,22 +67,22 @@ from stfbench.taxonomy import IGNORE, NUM_CLASSES
 
 @dataclass(frozen=True)
 class Params:
-    window: int = field(default=256, metadata={"help": "W: azimuth-sorted positions on each side"})
-    k: int = field(default=16, metadata={"help": "K: neighbours"})
-    circular: bool = field(default=True, metadata={"help": "C: neighbourhoods cross the 0/360 seam"})
-    local: bool = field(default=True, metadata={"help": "L: local-window KNN (false: global KNN)"})
-    drop: bool = field(default=True, metadata={"help": "region-level DQN point drop"})
-    knn_mapping: Literal["corrected", "released"] = field(default="corrected", metadata={"help": "window index map"})
-    pool: float = field(default=0.2, metadata={"help": "voxel size of the mean pooling, m"})
-    region: float = field(default=1.0, metadata={"help": "region cell size, m"})
-    cue_dim: int = field(default=16, metadata={"help": "width of phi and the MLP"})
-    alpha: float = field(default=1.0, metadata={"help": "weight of L_after"})
-    eta: float = field(default=0.1, metadata={"help": "weight of L_ent"})
-    kappa: float = field(default=1.0, metadata={"help": "vulnerability reweighting"})
-    intensity_sigma: float = field(default=1.0, metadata={"help": "SJ intensity noise (released: 1.0)"})
-    gt_lambda: float = field(default=0.5, metadata={"help": "penalty on gt_ratio"})
-    gt_ratio: Literal["things", "released"] = field(default="things", metadata={"help": "what gt_ratio counts"})
-    eps_decay: float = field(default=0.2, metadata={"help": "epsilon decay, share of the run's samples"})
+    window: int = param(256, "W: azimuth-sorted positions on each side", ge=1)
+    k: int = param(16, "K: neighbours", ge=1)
+    circular: bool = param(True, "C: neighbourhoods cross the 0/360 seam")
+    local: bool = param(True, "L: local-window KNN (false: global KNN)")
+    drop: bool = param(True, "region-level DQN point drop")
+    knn_mapping: Literal["corrected", "released"] = param("corrected", "window index map")
+    pool: float = param(0.2, "voxel size of the mean pooling, m", gt=0)
+    region: float = param(1.0, "region cell size, m", gt=0)
+    cue_dim: int = param(16, "width of phi and the MLP", ge=1)
+    alpha: float = param(1.0, "weight of L_after", ge=0)
+    eta: float = param(0.1, "weight of L_ent", ge=0)
+    kappa: float = param(1.0, "vulnerability reweighting", ge=0)
+    intensity_sigma: float = param(1.0, "SJ intensity noise (released: 1.0)", ge=0)
+    gt_lambda: float = param(0.5, "penalty on gt_ratio", ge=0)
+    gt_ratio: Literal["things", "released"] = param("things", "what gt_ratio counts")
+    eps_decay: float = param(0.2, "epsilon decay, share of the run's samples", gt=0, le=1)
 
 
 class Adapter(nn.Module):

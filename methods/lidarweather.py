@@ -28,13 +28,14 @@ Variants (``--set lpd=...``):
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
 
 from stfbench import augment as A
 from stfbench import pointdrop as P
+from stfbench.config import param
 from stfbench.geometry import group_means
 from stfbench.methods import Method
 from stfbench.taxonomy import THINGS
@@ -42,15 +43,15 @@ from stfbench.taxonomy import THINGS
 
 @dataclass(frozen=True)
 class Params:
-    lpd: Literal["learned", "released"] = field(default="learned", metadata={"help": "point-drop variant"})
-    intensity_sigma: float = field(default=1.0, metadata={"help": "SJ intensity noise (released: 1.0)"})
-    drop_weight: float = field(default=1.0, metadata={"help": "weight of the dropped branch's loss"})
-    released_ratio: float = field(default=0.5, metadata={"help": "lpd=released: share of points dropped"})
-    released_decay: float = field(default=0.014, metadata={"help": "lpd=released: epsilon decay, share of samples"})
-    eps_decay: float = field(default=0.2, metadata={"help": "lpd=learned: epsilon decay, share of samples"})
-    region: float = field(default=1.0, metadata={"help": "lpd=learned: region cell size, m"})
-    gt_lambda: float = field(default=0.5, metadata={"help": "lpd=learned: penalty on gt_ratio"})
-    gt_ratio: Literal["things", "released"] = field(default="things", metadata={"help": "what gt_ratio counts"})
+    lpd: Literal["learned", "released"] = param("learned", "point-drop variant")
+    intensity_sigma: float = param(1.0, "SJ intensity noise (released: 1.0)", ge=0)
+    drop_weight: float = param(1.0, "weight of the dropped branch's loss", ge=0)
+    released_ratio: float = param(0.5, "lpd=released: share of points dropped", ge=0, le=1)
+    released_decay: float = param(0.014, "lpd=released: epsilon decay, share of samples", gt=0, le=1)
+    eps_decay: float = param(0.2, "lpd=learned: epsilon decay, share of samples", gt=0, le=1)
+    region: float = param(1.0, "lpd=learned: region cell size, m", gt=0)
+    gt_lambda: float = param(0.5, "lpd=learned: penalty on gt_ratio", ge=0)
+    gt_ratio: Literal["things", "released"] = param("things", "what gt_ratio counts")
 
 
 def gt_ratio(labels: np.ndarray, kind: str) -> float:

@@ -10,19 +10,20 @@ intensities, ``shared/reference/methods.md`` 1.1). Each perturbation applies wit
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 from stfbench import augment as A
+from stfbench.config import param
 from stfbench.methods import Method
 
 
 @dataclass(frozen=True)
 class Params:
-    prob: float = field(default=0.5, metadata={"help": "probability of each perturbation"})
-    jitter_sigma: float = field(default=0.01, metadata={"help": "m"})
-    jitter_clip: float = field(default=0.05, metadata={"help": "m"})
-    keep_min: float = field(default=0.8, metadata={"help": "smallest share of points kept"})
-    intensity_sigma: float = field(default=0.05, metadata={"help": "intensity noise std"})
+    prob: float = param(0.5, "probability of each perturbation", ge=0, le=1)
+    jitter_sigma: float = param(0.01, "m", ge=0)
+    jitter_clip: float = param(0.05, "m", ge=0)
+    keep_min: float = param(0.8, "smallest share of points kept", gt=0, le=1)
+    intensity_sigma: float = param(0.05, "intensity noise std", ge=0)
 
 
 class Perturbation(Method):

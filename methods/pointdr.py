@@ -19,7 +19,7 @@ head and the bank are training-only.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 import torch
@@ -27,6 +27,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from stfbench import augment as A
+from stfbench.config import param
 from stfbench.methods import Method
 from stfbench.scan import Scan
 from stfbench.taxonomy import IGNORE, NUM_CLASSES
@@ -34,12 +35,12 @@ from stfbench.taxonomy import IGNORE, NUM_CLASSES
 
 @dataclass(frozen=True)
 class Params:
-    weight: float = field(default=0.1, metadata={"help": "contrastive loss weight (lambda)"})
-    temperature: float = field(default=0.07, metadata={"help": "softmax temperature T"})
-    momentum: float = field(default=0.99, metadata={"help": "prototype bank momentum"})
-    dim: int = field(default=128, metadata={"help": "projection size"})
-    noise_points: int = field(default=2000, metadata={"help": "most uniform noise points added"})
-    rand_jitter: bool = field(default=False, metadata={"help": "jitter the randomized view (released: no)"})
+    weight: float = param(0.1, "contrastive loss weight (lambda)", ge=0)
+    temperature: float = param(0.07, "softmax temperature T", gt=0)
+    momentum: float = param(0.99, "prototype bank momentum", ge=0, le=1)
+    dim: int = param(128, "projection size", ge=1)
+    noise_points: int = param(2000, "most uniform noise points added", ge=0)
+    rand_jitter: bool = param(False, "jitter the randomized view (released: no)")
 
 
 def randomize(scan: Scan, rng: np.random.Generator, noise_points: int, jitter: bool) -> Scan:

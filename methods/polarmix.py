@@ -12,20 +12,21 @@ pasted instance set is copied at ``copies`` rotations drawn uniformly in equal s
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
 from stfbench import augment as A
+from stfbench.config import param
 from stfbench.methods import Method
 from stfbench.taxonomy import THINGS
 
 
 @dataclass(frozen=True)
 class Params:
-    swap_prob: float = field(default=0.5, metadata={"help": "probability of the half-scene swap"})
-    paste_prob: float = field(default=1.0, metadata={"help": "probability of rotate-pasting instances"})
-    copies: int = field(default=2, metadata={"help": "rotated copies of the other scan's instances"})
+    swap_prob: float = param(0.5, "probability of the half-scene swap", ge=0, le=1)
+    paste_prob: float = param(1.0, "probability of rotate-pasting instances", ge=0, le=1)
+    copies: int = param(2, "rotated copies of the other scan's instances", ge=0)
 
 
 def swap_sector(scan, other, start: float, width: float = np.pi):

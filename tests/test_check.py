@@ -109,3 +109,16 @@ def test_console_entry_point_prints_no_traceback(tmp_path):
     )
     assert proc.returncode == 2
     assert "Traceback" not in proc.stderr and proc.stderr.startswith("stfbench: error:")
+
+
+def test_two_reading_processes_give_the_same_report_with_progress(tmp_path, rng):
+    from stfbench.datasets import SemanticKITTI
+
+    for k in range(150):  # three chunks of 64 scans, one of them with a problem
+        SemanticKITTI.write(tmp_path / "k", random_scan(rng, 30 + k, f"00/{k:06d}", [10, 40, 50, 70]))
+    (tmp_path / "k" / "sequences" / "00" / "labels" / "000100.label").write_bytes(b"\0" * 6)
+    seen = []
+    one = check_tree(tmp_path / "k", "semantickitti", jobs=1)
+    two = check_tree(tmp_path / "k", "semantickitti", progress=lambda d, t: seen.append((d, t)), jobs=2)
+    assert render(two) == render(one) and len(two.problems) == 1 and "000100.label" in str(two.problems[0])
+    assert seen == [(64, 150), (128, 150), (150, 150)]

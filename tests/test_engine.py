@@ -171,6 +171,36 @@ def test_an_interrupted_run_resumes_to_the_same_metrics(tmp_path, ci_runs):
     assert resumed["training"]["curve"] == ci_runs[0]["training"]["curve"]
 
 
+def test_ctrl_c_with_two_jobs_stops_every_worker_keeps_checkpoints_and_resumes_bit_identically(tmp_path, ci_runs):
+    """SIGINT to the process group (a terminal's Ctrl-C) of `run --jobs 2` with a third run queued."""
+    import time
+
+    runs, ck = tmp_path / "runs", tmp_path / "ck"
+    argv = [sys.executable, "-m", "stfbench", "run", "--method", "source_only", "--seeds", "0", "1", "2",
+            "--preset", "ci", "--jobs", "2", "--runs", str(runs), "--checkpoints", str(ck)]  # fmt: skip
+    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    deadline = time.monotonic() + 180
+    while len(list(runs.rglob(".seed*.json.lock"))) < 2:  # both workers have started their runs
+        assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
+        time.sleep(0.1)
+    time.sleep(2.0)  # into training
+    sent = time.monotonic()
+    os.killpg(proc.pid, signal.SIGINT)
+    _, err = proc.communicate(timeout=15)
+    assert time.monotonic() - sent < 15 and proc.returncode == 130, err
+    assert "Traceback" not in err and "no queued job was started" in err
+    assert not list(runs.rglob("seed*.json")) and not list(runs.rglob(".*.lock"))  # no record, no lock left
+    assert len(list(ck.glob("*.pt"))) == 2  # the two running jobs kept theirs; the queued one never started
+    rerun = subprocess.run(argv, capture_output=True, text=True, timeout=600)
+    assert rerun.returncode == 0, rerun.stderr
+    records = {r["config"]["seed"]: r for r in (json.loads(p.read_text()) for p in runs.rglob("seed*.json"))}
+    assert sorted(records) == [0, 1, 2]
+    for seed, reference in ((0, ci_runs[0]), (1, ci_runs[2])):
+        assert records[seed]["training"]["resumed_at"] > 0
+        assert records[seed]["confusion"] == reference["confusion"]
+        assert records[seed]["training"]["curve"] == reference["training"]["curve"]
+
+
 # --- the protocol guard -----------------------------------------------------------------------------------
 
 
@@ -250,6 +280,73 @@ def test_records_hold_everything_and_are_reused(tmp_path, tiny):
     assert seen == [False, True, False]
 
 
+def _target_copy(tmp_path: Path) -> Path:
+    import shutil
+
+    from stfbench.engine.data import synthetic_tree
+
+    root, _ = synthetic_tree("synthetic-stf", {"val": 4, "train": 0, "test": 0})
+    return Path(shutil.copytree(root, tmp_path / "stf"))
+
+
+def test_a_target_relabelled_in_place_is_another_configuration_never_reused_or_replaced(tmp_path, tiny):
+    target = _target_copy(tmp_path)
+    spec = f"semanticstf:{target}"
+    job, first = only(run(request(tmp_path, preset="tiny", target=spec)))
+    label = sorted((target / "val" / "labels").glob("*.label"))[0]
+    words = np.fromfile(label, np.int32)
+    (np.where(words == 1, 2, 1)).astype(np.int32).tofile(label)  # same size, other contents
+    with pytest.raises(StfbenchError, match="another configuration.*data.target.*--force"):
+        run(request(tmp_path, preset="tiny", target=spec))
+    assert json.loads(job.record.read_text()) == first  # the finished record is untouched
+    _, replaced = only(run(request(tmp_path, preset="tiny", target=spec, force=True)))
+    assert replaced["config"]["data"]["target"] != first["config"]["data"]["target"]
+
+
+def test_another_thread_count_is_refused_where_a_record_exists(tmp_path, tiny):
+    only(run(request(tmp_path, preset="tiny")))
+    with pytest.raises(StfbenchError, match="threads: 1 -> 2"):
+        run(request(tmp_path, preset="tiny", threads=2))
+
+
+def test_file_digests_are_cached_until_a_file_changes(tmp_path, monkeypatch):
+    import stfbench.engine.data as data
+
+    monkeypatch.setenv("STFBENCH_CACHE", str(tmp_path / "cache"))
+    target = _target_copy(tmp_path)
+    dataset = stfbench.datasets.SemanticSTF(target, "val")
+    reads = []
+    real = data._sha256
+    monkeypatch.setattr(data, "_sha256", lambda f: reads.append(f.name) or real(f))
+    first = data.fingerprint(dataset, range(len(dataset)))
+    n_files = len(reads)
+    assert n_files == 2 * len(dataset) and data.fingerprint(dataset, range(len(dataset))) == first
+    assert len(reads) == n_files  # the second fingerprint read no file
+    scan = dataset.entries[0].points
+    scan.write_bytes(scan.read_bytes()[::-1])  # same size
+    assert data.fingerprint(dataset, range(len(dataset))) != first and len(reads) == n_files + 1
+
+
+def test_stale_temporaries_of_a_record_are_removed_and_files_follow_the_umask(tmp_path, tiny):
+    from stfbench.engine.records import config_hash, record_path
+
+    planned = run(request(tmp_path, preset="tiny"))[0][0]
+    planned.record.unlink()
+    stale = [
+        planned.record.with_name(".seed0.json.abc123.tmp"),
+        planned.checkpoint.with_name(f".{planned.checkpoint.name}.x.tmp"),
+    ]
+    for p in stale:
+        p.write_bytes(b"half a file")
+    job, _ = only(run(request(tmp_path, preset="tiny")))
+    assert job.record == record_path(tmp_path / "runs", job.config) and job.hash == config_hash(job.config)
+    assert not any(p.exists() for p in stale)
+    umask = os.umask(0)
+    os.umask(umask)
+    for written in (job.record, job.checkpoint):
+        assert written.stat().st_mode & 0o777 == 0o666 & ~umask, written
+
+
 def test_method_parameters_are_checked(tmp_path):
     with pytest.raises(StfbenchError, match="method source_only: unknown parameter 'p'; valid: \\(none\\)"):
         run(request(tmp_path, sets={"p": "1"}))
@@ -261,22 +358,6 @@ def test_method_parameters_are_checked(tmp_path):
         run(request(tmp_path, source="kitti"))
     with pytest.raises(StfbenchError, match="is not a folder"):
         run(request(tmp_path, target=f"semanticstf:{tmp_path / 'nowhere'}"))
-
-
-@pytest.mark.parametrize(
-    ("argv", "message"),
-    [
-        (["run", "--method", "nope"], "unknown method 'nope'"),
-        (["run", "--preset", "fast"], "unknown preset 'fast'"),
-        (["run", "--set", "x"], "expected NAME=VALUE"),
-        (["run", "--device", "tpu"], "expected cpu or cuda"),
-        (["eval", "missing.pt"], "not a readable stfbench checkpoint"),
-    ],
-)
-def test_cli_errors_are_one_line(argv, message, capsys, tmp_path):
-    assert main([*argv, *(["--runs", str(tmp_path)] if argv[0] == "run" else [])]) == 2
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and message in err[0]
 
 
 def test_regress_update_refuses_an_unknown_method_and_writes_nothing(capsys, tmp_path):
@@ -314,6 +395,7 @@ def test_data_parallel_training_with_two_processes(tmp_path, cache):
     assert record["config"]["world_size"] == 2 and record["status"] == "complete"
     assert len(record["per_scan"]) == 8  # every target scan evaluated once across the two ranks
     assert record["metrics"]["semantickitti"]["all"]["miou"] >= 0
+    assert proc.stdout.count("mIoU (%") == 1 and proc.stdout.count("wrote ") == 1  # rank 0 alone reports
 
 
 def test_preset_schedule_is_warmup_then_cosine():

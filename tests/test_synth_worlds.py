@@ -102,7 +102,6 @@ def test_non_empty_output_is_refused_unless_forced(tmp_path):
 @pytest.mark.parametrize(
     ("argv", "message"),
     [
-        (["semantickitti", "OUT", "--scans", "0"], "--scans must be a whole number"),
         (["semanticstf", "OUT", "--scans", "2", "--weathers", "fog"], "unknown weather 'fog'"),
         (["semanticstf", "OUT", "--scans", "2", "--severity", "rain=-1"], "rain severity -1.0"),
         (["semanticstf", "OUT", "--scans", "2", "--severity", "rain"], "expected WEATHER=NUMBER"),

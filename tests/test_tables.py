@@ -23,7 +23,7 @@ from stfbench.studies import STUDIES, TABLES
 from stfbench.tables import build, paper_notes, render
 
 REPO = Path(__file__).resolve().parents[1]
-SCHEDULE = presets.PRESETS["cpu"].as_dict()
+SCHEDULE = presets.PRESETS["cpu"].schedule()
 
 
 def cm(correct: int, wrong: int, classes=(0, 8, 9)) -> ConfusionMatrix:
@@ -58,6 +58,9 @@ def record(method: str, seed: int, scans: list[ConfusionMatrix], sets=None, sche
             {"id": f"{k:06d}", "weather": w, "cm": sparse(c)}
             for k, (c, w) in enumerate(zip(scans, weathers, strict=True))
         ],
+        "metrics": {},  # recomputed from per_scan by the tables; kept for record readers
+        "confusion": {},
+        "environment": {"stfbench": "0.1.0", "threads": 1, "git_commit": "0" * 40},
         "checkpoint": None,
     }
 

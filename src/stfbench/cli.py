@@ -7,19 +7,40 @@ Every :class:`~stfbench.errors.StfbenchError` becomes one ``stfbench: error: ...
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from collections.abc import Sequence
 
 from . import __version__
 from .datasets import DATASETS
+from .engine.stop import Interrupted
 from .errors import StfbenchError
 from .taxonomy import LABEL_MAPS
+
+
+def _count(low: int):
+    """An argparse type: an integer >= ``low``, with the bound in the message."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+        if value < low:
+            raise argparse.ArgumentTypeError(f"{value} is below {low} (expected an integer >= {low})")
+        return value
+
+    parse.__name__ = f"integer >= {low}"
+    return parse
+
+
+SEED, POSITIVE = _count(0), _count(1)
 
 
 def _data_check(args: argparse.Namespace) -> int:
     from .check import check_tree, render
 
-    report = check_tree(args.root, args.format, args.label_map)
+    report = check_tree(args.root, args.format, args.label_map, _progress("data check"), jobs=args.jobs)
     print(render(report))
     return 0 if report.ok else 1
 
@@ -148,11 +169,16 @@ def _run(args: argparse.Namespace) -> int:
         checkpoints=Path(args.checkpoints), force=args.force,
     )  # fmt: skip
 
+    main_rank = os.environ.get("RANK", "0") == "0"  # under torchrun only rank 0 reports (and writes)
+
     def report(job, record, err, reused):
         what = "reused" if reused else ("failed" if err else "wrote")
-        print(f"{what} {job.record}" + (f": {err}" if err else ""), file=sys.stderr if err else sys.stdout)
+        if main_rank or err:
+            print(f"{what} {job.record}" + (f": {err}" if err else ""), file=sys.stderr if err else sys.stdout)
 
-    results = run(request, _Bars(), report)
+    results = run(request, _Bars() if main_rank else None, report)
+    if not main_rank:
+        return 1 if any(err for _, _, err in results) else 0
     print()
     print("mIoU (%, semantickitti protocol, all 19 classes averaged) on the target val split:")
     print(_summary(results))
@@ -203,7 +229,8 @@ def _study(args: argparse.Namespace) -> int:
         print(f"study {study.name}: {study.title}")
         failed |= any(err for _, _, err in run(request, _Bars(), report))
     names = [n for n in TABLES if n in names or (n == "weather" and "compare" in names)]
-    tables = {name: build(name, Path(args.runs), args.preset, args.protocol) for name in names}
+    tables = {name: build(name, Path(args.runs), args.preset, args.protocol, skip_unreadable=args.skip_unreadable)
+              for name in names}  # fmt: skip
     for name, group in tables.items():
         for path in write_all(name, group, Path(args.tables or f"results/tables/{args.preset}")):
             print(f"wrote {path}")
@@ -235,7 +262,7 @@ def _table(args: argparse.Namespace) -> int:
 
     from .tables import build, render, write_all
 
-    tables = build(args.name, Path(args.runs), args.preset, args.protocol)
+    tables = build(args.name, Path(args.runs), args.preset, args.protocol, skip_unreadable=args.skip_unreadable)
     if args.out:
         for path in write_all(args.name, tables, Path(args.out)):
             print(f"wrote {path}")
@@ -281,7 +308,7 @@ def _methods(args: argparse.Namespace) -> int:
     for name, summary, params in describe_methods():
         print(f"{name}: {summary}")
         if params:
-            print(tabulate(params, headers=("parameter", "type", "default", ""), tablefmt="plain"))
+            print(tabulate(params, headers=("parameter", "type", "default", "range", ""), tablefmt="plain"))
         print()
     return 0
 
@@ -294,7 +321,7 @@ def _backbones(args: argparse.Namespace) -> int:
 
     for name, cls in BACKBONES.items():
         print(f"{name}: {cls.description}")
-        print(tabulate(describe(cls.Config), headers=("parameter", "type", "default", ""), tablefmt="plain"))
+        print(tabulate(describe(cls.Config), headers=("parameter", "type", "default", "range", ""), tablefmt="plain"))
         print()
     return 0
 
@@ -323,6 +350,8 @@ def build_parser() -> argparse.ArgumentParser:
     check.add_argument("root", help="dataset root (the folder holding sequences/, or train/val/test/)")
     check.add_argument("--format", required=True, choices=sorted(DATASETS), help="dataset format")
     check.add_argument("--label-map", choices=sorted(LABEL_MAPS), help="override the format's default label map")
+    check.add_argument("--jobs", type=POSITIVE, default=min(2, os.cpu_count() or 1),
+                       help="processes reading files (default: 2, or 1 on a one-core machine)")  # fmt: skip
     check.set_defaults(func=_data_check)
 
     from .synth.sensors import SENSORS
@@ -339,8 +368,8 @@ def build_parser() -> argparse.ArgumentParser:
     for domain, text in helps.items():
         p = synth.add_parser(domain, help=text)
         p.add_argument("out", help="output folder (refused if it holds files, unless --force)")
-        p.add_argument("--scans", type=int, required=True, help="number of scans")
-        p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+        p.add_argument("--scans", type=POSITIVE, required=True, help="number of scans")
+        p.add_argument("--seed", type=SEED, default=0, help="random seed (default 0)")
         p.add_argument("--sensor", choices=sorted(SENSORS), help="override the domain's sensor")
         p.add_argument("--force", action="store_true", help="replace a non-empty output folder")
         if domain == "semanticstf":
@@ -350,7 +379,7 @@ def build_parser() -> argparse.ArgumentParser:
         p.set_defaults(func=_synth)
     prev = synth.add_parser("preview", help="picture one street: KITTI-like clear beside each STF-like weather")
     prev.add_argument("out", help="PNG file")
-    prev.add_argument("--seed", type=int, default=0)
+    prev.add_argument("--seed", type=SEED, default=0)
     prev.add_argument("--layout", choices=("straight", "junction", "residential", "open"))
     prev.set_defaults(func=_synth_preview)
 
@@ -365,7 +394,7 @@ def build_parser() -> argparse.ArgumentParser:
     run = commands.add_parser("run", help="train and evaluate methods over seeds; writes one record per run")
     run.add_argument("--method", nargs="+", default=["all"], help="method names, or all (default)")
     run.add_argument("--set", action="append", default=[], metavar="NAME=VALUE", help="a method parameter")
-    run.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
+    run.add_argument("--seeds", nargs="+", type=SEED, default=[0, 1, 2])
     run.add_argument("--preset", default="quick", help="ci, quick, cpu or paper (default quick)")
     run.add_argument(
         "--source",
@@ -374,8 +403,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     run.add_argument("--target", default="synthetic-stf", help="synthetic-stf or semanticstf:PATH")
     run.add_argument("--device", default="cpu", help="cpu or cuda[:N]")
-    run.add_argument("--jobs", type=int, default=1, help="runs in parallel (separate processes, one thread each)")
-    run.add_argument("--threads", type=int, default=1, help="torch threads per run (recorded; results depend on it)")
+    run.add_argument("--jobs", type=POSITIVE, default=1, help="runs in parallel (separate processes, one thread each)")
+    run.add_argument("--threads", type=POSITIVE, default=1,
+                     help="torch threads per run (recorded; results depend on it)")  # fmt: skip
     run.add_argument("--runs", default="results/runs", help="records folder (default results/runs)")
     run.add_argument("--checkpoints", default=".stfbench/checkpoints", help="checkpoint folder")
     run.add_argument("--force", action="store_true", help="rerun even where a complete record exists")
@@ -384,9 +414,9 @@ def build_parser() -> argparse.ArgumentParser:
     ev = commands.add_parser("eval", help="evaluate a saved model on a target")
     ev.add_argument("checkpoint")
     ev.add_argument("--target", default="synthetic-stf")
-    ev.add_argument("--scans", type=int, help="evaluate this many target scans (default: the checkpoint's preset)")
+    ev.add_argument("--scans", type=POSITIVE, help="evaluate this many target scans (default: the checkpoint's preset)")
     ev.add_argument("--device", default="cpu")
-    ev.add_argument("--threads", type=int, default=1)
+    ev.add_argument("--threads", type=POSITIVE, default=1)
     ev.add_argument("--protocol", default="semantickitti", choices=("semantickitti", "mmdet3d", "pointdr"))
     ev.add_argument("--export-predictions", metavar="DIR", help="write sequences/XX/predictions/*.label in raw ids")
     ev.set_defaults(func=_eval)
@@ -397,15 +427,17 @@ def build_parser() -> argparse.ArgumentParser:
     study = commands.add_parser("study", help="run the runs a table needs (reusing complete records), then write it")
     study.add_argument("name", choices=(*TABLES, "all"), help="compare (with weather), ablation, synlidar or all")
     study.add_argument("--preset", default="cpu", help="schedule (default cpu, the committed study)")
-    study.add_argument("--seeds", nargs="+", type=int,
+    study.add_argument("--seeds", nargs="+", type=SEED,
                        help="default: the committed study's (compare 0-4; ablation and synlidar 0-2)")  # fmt: skip
-    study.add_argument("--jobs", type=int, default=2, help="runs in parallel (default 2)")
+    study.add_argument("--jobs", type=POSITIVE, default=2, help="runs in parallel (default 2)")
     study.add_argument("--runs", default="results/runs", help="records folder (default results/runs)")
     study.add_argument("--tables", help="where the tables go (default results/tables/PRESET)")
     study.add_argument("--figures", help="where the figures go (default results/figures/PRESET)")
     study.add_argument("--no-figures", action="store_true", help="write the tables only")
     study.add_argument("--protocol", default="semantickitti", choices=("semantickitti", "mmdet3d", "pointdr"))
     study.add_argument("--force", action="store_true", help="rerun even where a complete record exists")
+    skip_help = "leave out records that cannot be read (listed under the table) instead of failing"
+    study.add_argument("--skip-unreadable", action="store_true", help=skip_help)
     study.set_defaults(func=_study)
 
     table = commands.add_parser("table", help="a table in the paper's layout from run records (runs nothing)")
@@ -415,21 +447,22 @@ def build_parser() -> argparse.ArgumentParser:
     table.add_argument("--protocol", default="semantickitti", choices=("semantickitti", "mmdet3d", "pointdr"))
     table.add_argument("--format", default="markdown", choices=FORMATS, help="printed format (default markdown)")
     table.add_argument("--out", metavar="DIR", help="write NAME.md, .tex, .csv and .json there instead of printing")
+    table.add_argument("--skip-unreadable", action="store_true", help=skip_help)
     table.set_defaults(func=_table)
 
     qual = commands.add_parser("qualitative", help="Figure 5: one street in each weather; truth, source-only, lga")
     qual.add_argument("--out", default="results/figures/qualitative.png", help="PNG file")
     qual.add_argument("--runs", default="results/runs", help="records folder (default results/runs)")
     qual.add_argument("--preset", default="cpu", help="whose models (default cpu)")
-    qual.add_argument("--seed", type=int, default=0, help="the models of this seed (default 0)")
-    qual.add_argument("--street", type=int, default=0, help="which synthetic street (default 0)")
+    qual.add_argument("--seed", type=SEED, default=0, help="the models of this seed (default 0)")
+    qual.add_argument("--street", type=SEED, default=0, help="which synthetic street (default 0)")
     qual.set_defaults(func=_qualitative)
 
     regress = commands.add_parser("regress", help="rerun the committed regression records and compare every metric")
     regress.add_argument("records", nargs="?", default="results/regress", help="default results/regress")
     regress.add_argument("--update", nargs="*", metavar="METHOD",
                          help="rewrite the records of these methods (none named: every registered method)")  # fmt: skip
-    regress.add_argument("--jobs", type=int, default=2, help="runs in parallel (default 2)")
+    regress.add_argument("--jobs", type=POSITIVE, default=2, help="runs in parallel (default 2)")
     regress.set_defaults(func=_regress)
 
     bench = commands.add_parser("bench-report", help="results/bench.md from pytest-benchmark's JSON, targets beside")
@@ -447,6 +480,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
+    except Interrupted as err:
+        print(f"stfbench: {err}", file=sys.stderr)
+        return 130
     except StfbenchError as err:
         print(f"stfbench: error: {err}", file=sys.stderr)
         return 2

@@ -1,8 +1,9 @@
 """Typed parameters from the command line: ``--set name=value`` checked against a dataclass.
 
 Every configurable thing (a method, a backbone) declares its parameters as a frozen dataclass; this
-module turns strings into those types, rejects unknown names with the list of valid ones, and describes
-the parameters for ``stfbench methods`` / ``stfbench backbones``.
+module turns strings into those types, rejects unknown names with the list of valid ones, checks each
+value against its declared range (``param(0.5, "probability", ge=0, le=1)``) with the range in the
+message, and describes the parameters for ``stfbench methods`` / ``stfbench backbones``.
 """
 
 from __future__ import annotations
@@ -16,6 +17,53 @@ from .errors import StfbenchError
 
 _TRUE = {"true", "1", "yes", "on"}
 _FALSE = {"false", "0", "no", "off"}
+
+
+def param(
+    default: Any,
+    help: str = "",
+    *,
+    ge: float | None = None,
+    gt: float | None = None,
+    le: float | None = None,
+    lt: float | None = None,
+) -> Any:
+    """A dataclass field with a help text and a valid range (``ge``/``le`` inclusive, ``gt``/``lt`` not)."""
+    bounds = {k: v for k, v in (("ge", ge), ("gt", gt), ("le", le), ("lt", lt)) if v is not None}
+    return dataclasses.field(default=default, metadata={"help": help, "range": bounds})
+
+
+def range_text(bounds: Mapping[str, float]) -> str:
+    """``[0, 1]``, ``(0, inf)``, ``[1, inf)``: the interval of a field's ``range`` metadata ("" if none)."""
+    if not bounds:
+        return ""
+    low = f"[{bounds['ge']:g}" if "ge" in bounds else (f"({bounds['gt']:g}" if "gt" in bounds else "(-inf")
+    high = f"{bounds['le']:g}]" if "le" in bounds else (f"{bounds['lt']:g})" if "lt" in bounds else "inf)")
+    return f"{low}, {high}"
+
+
+def _in_range(value: Any, bounds: Mapping[str, float]) -> bool:
+    if isinstance(value, tuple):
+        return all(_in_range(v, bounds) for v in value)
+    if not isinstance(value, int | float) or isinstance(value, bool):
+        return True
+    return (
+        value == value  # NaN is in no range
+        and ("ge" not in bounds or value >= bounds["ge"])
+        and ("gt" not in bounds or value > bounds["gt"])
+        and ("le" not in bounds or value <= bounds["le"])
+        and ("lt" not in bounds or value < bounds["lt"])
+    )
+
+
+def check_ranges(obj: Any, what: str) -> Any:
+    """``obj`` (a dataclass instance) if every field lies in its declared range; else an error naming it."""
+    for f in dataclasses.fields(obj):
+        bounds = f.metadata.get("range")
+        value = getattr(obj, f.name)
+        if bounds and not _in_range(value, bounds):
+            raise StfbenchError(f"{what} parameter {f.name}: {value!r} is outside its range {range_text(bounds)}")
+    return obj
 
 
 def parse_sets(items: Iterable[str]) -> dict[str, str]:
@@ -79,11 +127,11 @@ def coerce(cls: type, values: Mapping[str, Any], what: str, base: Any = None):
         valid = ", ".join(names) if names else "(none)"
         raise StfbenchError(f"{what}: unknown parameter {unknown[0]!r}; valid: {valid}")
     converted = {k: _convert(v, hints[k], f"{what} parameter {k}") for k, v in values.items()}
-    return dataclasses.replace(base, **converted) if base is not None else cls(**converted)
+    return check_ranges(dataclasses.replace(base, **converted) if base is not None else cls(**converted), what)
 
 
-def describe(cls: type) -> list[tuple[str, str, str, str]]:
-    """``(name, type, default, help)`` per parameter; help comes from ``field(metadata={"help": ...})``."""
+def describe(cls: type) -> list[tuple[str, str, str, str, str]]:
+    """``(name, type, default, range, help)`` per parameter, from :func:`param`'s metadata."""
     hints = typing.get_type_hints(cls)
     rows = []
     for f in dataclasses.fields(cls):
@@ -94,7 +142,7 @@ def describe(cls: type) -> list[tuple[str, str, str, str]]:
             else getattr(hint, "__name__", str(hint))
         )
         default = f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc]
-        rows.append((f.name, kind, repr(default), f.metadata.get("help", "")))
+        rows.append((f.name, kind, repr(default), range_text(f.metadata.get("range", {})), f.metadata.get("help", "")))
     return rows
 
 

@@ -16,6 +16,7 @@ Layouts (``shared/reference/datasets.md`` sections 1-3)::
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -118,11 +119,15 @@ class LidarDataset(Sequence[Scan]):
                 if unknown.size:
                     shown = ", ".join(map(str, unknown[:10])) + (" ..." if unknown.size > 10 else "")
                     problems.append(DataError(entry.labels, f"unknown {self.format} label ids: {shown}"))
+                problems += [DataError(entry.labels, m) for m in self._label_problems(words)]
         if problems or points is None:
             return None, problems
         return self._decode(entry, points, words), []
 
     def _point_problems(self, points: np.ndarray) -> list[str]:
+        return []
+
+    def _label_problems(self, words: np.ndarray) -> list[str]:
         return []
 
     def _decode(self, entry: Entry, points: np.ndarray, words: np.ndarray | None) -> Scan:
@@ -132,14 +137,32 @@ class LidarDataset(Sequence[Scan]):
         return None if raw is None else self.label_map.apply(raw)
 
 
-def _scan_files(folder: Path, suffix: str) -> list[Path]:
-    return sorted(p for p in folder.glob(f"*{suffix}") if p.is_file())
+def _scan_files(folder: Path, suffix: str) -> tuple[list[Path], list[DataError]]:
+    """The ``*suffix`` files of ``folder`` in name order, and what is wrong with the folder or its entries
+    (unreadable folder, dangling links, folders named like scans): never silently fewer files."""
+    try:
+        names = sorted(os.listdir(folder))
+    except OSError as err:
+        return [], [DataError(folder, f"cannot list folder: {err.strerror or err}")]
+    files, problems = [], []
+    for name in names:
+        if not name.endswith(suffix):
+            continue
+        p = folder / name
+        if p.is_file():
+            files.append(p)
+        elif p.is_symlink() and not p.exists():
+            problems.append(DataError(p, f"dangling symbolic link (to {os.readlink(p)})"))
+        else:
+            problems.append(DataError(p, f"is not a regular {suffix} file"))
+    return files, problems
 
 
 def _orphan_labels(labels_dir: Path, stems: set[str]) -> list[DataError]:
     if not labels_dir.is_dir():
         return []
-    return [DataError(p, "label file without a scan") for p in _scan_files(labels_dir, ".label") if p.stem not in stems]
+    files, problems = _scan_files(labels_dir, ".label")
+    return problems + [DataError(p, "label file without a scan") for p in files if p.stem not in stems]
 
 
 def _check_frame_name(seq: str, frame: str) -> None:
@@ -192,7 +215,8 @@ class SemanticKITTI(LidarDataset):
             if labelled and not labels.is_dir():
                 problems.append(DataError(folder, "missing folder labels/ (train and val sequences are labelled)"))
                 continue
-            bins = _scan_files(velodyne, ".bin")
+            bins, unreadable = _scan_files(velodyne, ".bin")
+            problems += unreadable
             entries += [Entry(f"{seq}/{b.stem}", b, labels / f"{b.stem}.label" if labelled else None) for b in bins]
             if labelled:
                 problems += _orphan_labels(labels, {b.stem for b in bins})
@@ -255,7 +279,15 @@ class SemanticSTF(LidarDataset):
         """Parse ``<split>.txt``: one ``stem,weather`` per line; blank lines are skipped."""
         weathers: dict[str, str] = {}
         problems: list[DataError] = []
-        for k, line in enumerate(path.read_text().splitlines(), start=1):
+        try:
+            text = path.read_bytes().decode("utf-8")
+        except OSError as err:
+            return {}, [DataError(path, f"cannot read: {err.strerror or err}")]
+        except UnicodeDecodeError as err:
+            return {}, [
+                DataError(path, f"not UTF-8 text (byte {err.start}: {err.object[err.start : err.start + 1]!r})")
+            ]
+        for k, line in enumerate(text.splitlines(), start=1):
             if not line.strip():
                 continue
             parts = [s.strip() for s in line.split(",")]
@@ -283,7 +315,8 @@ class SemanticSTF(LidarDataset):
         if problems:
             return [], problems
         weather_of, problems = cls.read_weather_list(listing)
-        bins = _scan_files(velodyne, ".bin")
+        bins, unreadable = _scan_files(velodyne, ".bin")
+        problems += unreadable
         stems = {b.stem for b in bins}
         entries = []
         for b in bins:
@@ -304,6 +337,14 @@ class SemanticSTF(LidarDataset):
         if ((ring < 0) | (ring > 255) | (ring != np.round(ring))).any():
             problems.append("laser channel (5th value) is not an integer in 0..255")
         return problems
+
+    def _label_problems(self, words: np.ndarray) -> list[str]:
+        """SemanticSTF labels are plain ids (no instance bits above them): an id beyond 16 bits is corrupt,
+        not an instance, and must not be read as its lower bits (``1 << 20`` would become 0)."""
+        wide = words[words > 0xFFFF]
+        if not wide.size:
+            return []
+        return [f"{wide.size} label ids do not fit in 16 bits (e.g. {int(wide[0])}); SemanticSTF ids are 0..20"]
 
     def _decode(self, entry: Entry, points: np.ndarray, words: np.ndarray | None) -> Scan:
         xyzi = np.ascontiguousarray(points[:, :4])
@@ -407,7 +448,8 @@ class SynLiDAR(LidarDataset):
             if missing:
                 problems += missing
                 continue
-            bins = _scan_files(velodyne, ".bin")
+            bins, unreadable = _scan_files(velodyne, ".bin")
+            problems += unreadable
             entries += [Entry(f"{seq}/{b.stem}", b, labels / f"{b.stem}.label") for b in bins]
             problems += _orphan_labels(labels, {b.stem for b in bins})
         return entries, problems

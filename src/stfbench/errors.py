@@ -24,3 +24,6 @@ class DataError(StfbenchError):
         self.path = str(path)
         self.problem = problem
         super().__init__(f"{self.path}: {problem}")
+
+    def __reduce__(self):  # picklable, so data check's reading processes can return problems
+        return (DataError, (self.path, self.problem))

@@ -119,7 +119,7 @@ def study_checkpoints(runs_dir: Path, preset: str, seed: int, labels: Sequence[s
     from .studies import STUDIES
     from .tables import load_runs
 
-    runs, _ = load_runs(STUDIES["compare"], runs_dir, preset)
+    runs, _, _ = load_runs(STUDIES["compare"], runs_dir, preset)
     by_label = {r.label: r for r in runs}
     out = []
     for label in labels:

@@ -20,6 +20,7 @@ The loaders never raise on a bad file: they return ``(array or None, problems)``
 
 from __future__ import annotations
 
+import glob
 import os
 import tempfile
 from pathlib import Path
@@ -29,8 +30,34 @@ import numpy as np
 Problems = list[str]
 
 
+#: No LiDAR measures beyond this (HDL-64E: 120 m; the longest automotive sensors: about 500 m); a point
+#: farther away is a corrupt file, and values near float32's limit would overflow the projection.
+MAX_RANGE_M = 1000.0
+
+
+def _missing_or_unreadable(path: Path) -> str | None:
+    """Why ``path`` cannot be read as a file, or None if it can be."""
+    if path.is_symlink() and not path.exists():
+        return f"dangling symbolic link (to {os.readlink(path)})"
+    if not path.exists():
+        return None
+    if path.is_dir():
+        return "is a folder, not a file"
+    return None
+
+
+def _read(path: Path, dtype) -> tuple[np.ndarray | None, Problems]:
+    try:
+        return np.fromfile(path, dtype=dtype), []
+    except OSError as err:
+        return None, [f"cannot read: {err.strerror or err}"]
+
+
 def load_points(path: Path, channels: int) -> tuple[np.ndarray | None, Problems]:
-    """Read a float32 ``.bin`` of ``channels`` values per point; reports size and finiteness problems."""
+    """Read a float32 ``.bin`` of ``channels`` values per point; reports size, finiteness and range problems."""
+    odd = _missing_or_unreadable(path)
+    if odd:
+        return None, [odd]
     try:
         size = path.stat().st_size
     except FileNotFoundError:
@@ -40,11 +67,19 @@ def load_points(path: Path, channels: int) -> tuple[np.ndarray | None, Problems]
         return None, ["empty scan (0 bytes)"]
     if size % record:
         return None, [f"size {size} B is not a multiple of {record} B ({channels} float32 per point): truncated?"]
-    points = np.fromfile(path, dtype=np.float32).reshape(-1, channels)
+    data, problems = _read(path, np.float32)
+    if data is None:
+        return None, problems
+    points = data.reshape(-1, channels)
     finite = np.isfinite(points[:, :3])
-    problems = []
     if not finite.all():
         problems.append(f"{int((~finite.all(axis=1)).sum())} points have NaN or infinite coordinates")
+    extent = np.abs(points[:, :3]).max(axis=1)  # NaN compares false; infinities are reported above
+    far = (extent > MAX_RANGE_M) & finite.all(axis=1)
+    if far.any():
+        farthest = float(extent[far].max())
+        problems.append(f"{int(far.sum())} points lie more than {MAX_RANGE_M:g} m from the sensor "
+                        f"(up to {farthest:.3g} m): corrupt coordinates?")  # fmt: skip
     if not np.isfinite(points[:, 3:]).all():
         problems.append("NaN or infinite intensity")
     return points, problems
@@ -52,13 +87,18 @@ def load_points(path: Path, channels: int) -> tuple[np.ndarray | None, Problems]
 
 def load_labels(path: Path, dtype: type, n_points: int | None) -> tuple[np.ndarray | None, Problems]:
     """Read a ``.label`` file of 4-byte integers and check that it has one label per point."""
+    odd = _missing_or_unreadable(path)
+    if odd:
+        return None, [odd]
     try:
         size = path.stat().st_size
     except FileNotFoundError:
         return None, ["label file is missing"]
     if size % 4:
         return None, [f"size {size} B is not a multiple of 4 B (one 32-bit label per point): truncated?"]
-    labels = np.fromfile(path, dtype=dtype)
+    labels, problems = _read(path, dtype)
+    if labels is None:
+        return None, problems
     if n_points is not None and len(labels) != n_points:
         return None, [f"{len(labels)} labels for {n_points} points"]
     return labels, []
@@ -69,16 +109,54 @@ def write_atomic(path: Path, array: np.ndarray) -> None:
     write_bytes_atomic(path, np.ascontiguousarray(array).tobytes())
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+#: The mode a plain ``open()`` would give a new file (``mkstemp`` makes 0600): others' tools read results.
+FILE_MODE = 0o666 & ~_umask()
+DIR_MODE = 0o777 & ~_umask()
+
+
 def write_bytes_atomic(path: Path, data: bytes) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    """Write ``data`` to ``path`` via a temporary sibling and a rename, with the user's umask.
+
+    An ``OSError`` (a full disk, a read-only folder, a file where a folder is needed) becomes one
+    :class:`~stfbench.errors.StfbenchError` naming ``path``; what ``path`` held before is untouched.
+    """
+    from .errors import StfbenchError
+
+    path = Path(path)
+    tmp = None
     try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
         with os.fdopen(fd, "wb") as f:
+            os.fchmod(f.fileno(), FILE_MODE)
             f.write(data)
         os.replace(tmp, path)
+    except OSError as err:
+        if tmp is not None:
+            Path(tmp).unlink(missing_ok=True)
+        raise StfbenchError(f"cannot write {path}: {err.strerror or err}; what it held before is kept") from None
     except BaseException:
-        Path(tmp).unlink(missing_ok=True)
+        if tmp is not None:
+            Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def remove_stale_temporaries(path: Path) -> list[Path]:
+    """Delete the ``.<name>.*.tmp`` siblings an interrupted :func:`write_bytes_atomic` of ``path`` left.
+
+    Call it only while no other process can be writing ``path`` (the engine holds the record's lock).
+    """
+    path = Path(path)
+    stale = sorted(path.parent.glob(f".{glob.escape(path.name)}.*.tmp")) if path.parent.is_dir() else []
+    for p in stale:
+        p.unlink(missing_ok=True)
+    return stale
 
 
 def encode_kitti_label(raw: np.ndarray, instance: np.ndarray | None) -> np.ndarray:

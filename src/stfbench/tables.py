@@ -10,7 +10,10 @@ rounding, 0.1), the table says so. The LaTeX output bolds the best and underline
 measured mean of each column, as the paper does.
 
 Every record of a table must share one schedule and one data fingerprint (the protocol's identical
-schedules); a table over mixed records is refused.
+schedules); a table over mixed records is refused. A record that cannot be read fails the table, naming
+the file and why, unless ``skip_unreadable`` (then it is left out and listed under the table); records
+made in different environments (stfbench version, commit, threads, device, torch, CPU kernels) are
+stated under the table with how many runs each has.
 """
 
 from __future__ import annotations
@@ -24,7 +27,7 @@ from itertools import pairwise
 from pathlib import Path
 from typing import Any
 
-from .engine.records import load_record
+from .engine.records import read_record
 from .errors import StfbenchError
 from .formats import write_bytes_atomic
 from .methods import get_method, method_params, variant_name
@@ -61,6 +64,7 @@ class Table:
     protocol: str
     paper: dict[str, Any] | None = None
     missing: list[str] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)  # left-out records, mixed environments: said under the table
     ordering: list[tuple[str, str, Difference]] = field(default_factory=list)  # (higher, lower, higher - lower)
 
     @property
@@ -84,20 +88,54 @@ def _variant(row) -> str:
     return variant_name(get_method(row.method), method_params(row.method, dict(row.sets)))
 
 
-def load_runs(study: Study, runs_dir: Path, preset: str) -> tuple[list[Runs], list[str]]:
-    """Every row's complete records under ``runs_dir``; also the rows that have none."""
+def load_runs(
+    study: Study, runs_dir: Path, preset: str, skip_unreadable: bool = False
+) -> tuple[list[Runs], list[str], list[str]]:
+    """Every row's complete records under ``runs_dir``, the rows that have none, and the notes to state
+    under the table (records left out, mixed environments). An unreadable record is an error naming it,
+    unless ``skip_unreadable``."""
     base = Path(runs_dir) / f"{study.source}-to-{study.target}" / preset
-    found, missing = [], []
+    found, missing, bad = [], [], []
     for row in study.rows:
         variant = _variant(row)
         records = {}
         for path in sorted((base / variant).glob("seed*.json")):
-            record = load_record(path)
-            if record is not None:
-                records[int(record["config"]["seed"])] = record
+            try:
+                record = read_record(path)
+            except StfbenchError as err:
+                bad.append(str(err))
+                continue
+            records[int(record["config"]["seed"])] = record
         (found.append(Runs(row.label, variant, records)) if records else missing.append(row.label))
+    if bad and not skip_unreadable:
+        raise StfbenchError(
+            f"{len(bad)} run record(s) of study {study.name} cannot be read: " + "; ".join(bad[:5])
+            + (f"; and {len(bad) - 5} more" if len(bad) > 5 else "")
+            + ". Fix or remove them, or pass --skip-unreadable to leave them out (they are then listed under the table)"
+        )  # fmt: skip
     _same_schedule(found, base)
-    return found, missing
+    notes = [f"Left out, unreadable: {'; '.join(bad)}."] if bad else []
+    return found, missing, notes + environment_notes(found)
+
+
+#: The environment fields that can change a run's numbers or say which code made it.
+_ENVIRONMENT_KEYS = ("stfbench", "git_commit", "threads", "device", "torch", "numpy", "cpu_capability", "machine")
+
+
+def environment_notes(runs: list[Runs]) -> list[str]:
+    """One sentence naming every environment field whose value differs between the records, with the
+    number of runs per value (commits shortened to 7 characters); none when all agree."""
+    parts = []
+    for key in _ENVIRONMENT_KEYS:
+        counts: dict[str, int] = {}
+        for r in runs:
+            for record in r.records.values():
+                value = str(record["environment"].get(key))
+                value = value[:7] + ("+dirty" if value.endswith("+dirty") else "") if key == "git_commit" else value
+                counts[value] = counts.get(value, 0) + 1
+        if len(counts) > 1:
+            parts.append(f"{key} " + ", ".join(f"{v} ({n} runs)" for v, n in sorted(counts.items())))
+    return [f"Records made in different environments: {'; '.join(parts)}."] if parts else []
 
 
 def _same_schedule(runs: list[Runs], where: Path) -> None:
@@ -121,6 +159,7 @@ def build(
     preset: str = "cpu",
     protocol: str = "semantickitti",
     reps: int = 2000,
+    skip_unreadable: bool = False,
 ) -> list[Table]:
     """The tables ``stfbench table NAME`` prints: compare, weather, ablation (two tables) or synlidar."""
     if name not in TABLES:
@@ -128,7 +167,7 @@ def build(
     tables = []
     for study_name in TABLES[name]:
         study = STUDIES[study_name]
-        runs, missing = load_runs(study, runs_dir, preset)
+        runs, missing, notes = load_runs(study, runs_dir, preset, skip_unreadable)
         if not runs:
             raise StfbenchError(
                 f"no complete records for study {study.name} under {runs_dir} (preset {preset}); "
@@ -136,7 +175,7 @@ def build(
             )
         base = next((r for r in runs if r.label == study.baseline), None)
         if name == "weather":
-            tables.append(_weather_table(study, runs, base, missing, preset, protocol, reps))
+            tables.append(_weather_table(study, runs, base, missing, notes, preset, protocol, reps))
             continue
         lines = []
         for r in runs:
@@ -149,11 +188,11 @@ def build(
         ordering = [(hi, lo, paired_difference(by_label[hi], by_label[lo], ALL, protocol, reps))
                     for hi, lo in pairs if hi in by_label and lo in by_label]  # fmt: skip
         tables.append(Table(study.name, study.title, study.columns, headers, lines, study, preset, protocol,
-                            paper=_paper(study), missing=missing, ordering=ordering))  # fmt: skip
+                            paper=_paper(study), missing=missing, notes=notes, ordering=ordering))  # fmt: skip
     return tables
 
 
-def _weather_table(study, runs, base, missing, preset, protocol, reps) -> Table:
+def _weather_table(study, runs, base, missing, notes, preset, protocol, reps) -> Table:
     columns = (*WEATHERS, ALL)
     lines = []
     for r in runs:
@@ -162,7 +201,7 @@ def _weather_table(study, runs, base, missing, preset, protocol, reps) -> Table:
         lines.append(Line(r.label, r.variant, cells, cells[ALL], marks.get(ALL), marks))
     title = "mIoU by weather: " + study.title.split(" (")[0]
     headers = tuple(_WEATHER_HEAD[w] for w in columns)
-    return Table("weather", title, columns, headers, lines, study, preset, protocol, missing=missing)
+    return Table("weather", title, columns, headers, lines, study, preset, protocol, missing=missing, notes=notes)
 
 
 def _paper(study: Study) -> dict[str, Any] | None:
@@ -235,6 +274,7 @@ def markdown(tables: list[Table]) -> str:
         out.append(tabulate(rows, headers=head, tablefmt="github", disable_numparse=True))
         if t.missing:
             out.append(f"\nNot run yet: {', '.join(t.missing)}.")
+        out += [f"\n{note}" for note in t.notes]
         if t.ordering:
             out.append("\n" + ordering_text(t))
         if t.paper:
@@ -340,6 +380,7 @@ def latex(tables: list[Table]) -> str:
                     *(paper if t.paper and t.paper["columns"] == list(t.columns) else []),
                     r"\bottomrule",
                     r"\end{tabular}",
+                    *[rf"\par\footnotesize {_tex(note)}" for note in t.notes],
                     r"\end{table*}",
                 ]
             )
@@ -403,6 +444,7 @@ def as_json(tables: list[Table]) -> dict[str, Any]:
                 "baseline": t.baseline,
                 "columns": list(t.columns),
                 "missing": t.missing,
+                "notes": t.notes,
                 "measured": [
                     {
                         "label": ln.label,

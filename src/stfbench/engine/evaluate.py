@@ -16,6 +16,7 @@ from ..backbones import Backbone
 from ..metrics import ConfusionMatrix, WeatherConfusion
 from ..scan import Scan
 from .ddp import SOLO, World
+from .stop import Interrupted, requested
 
 
 @dataclass
@@ -52,6 +53,9 @@ def evaluate(
     mine = world.shard(list(range(len(scans))))
     rows: list[tuple[int, dict]] = []
     for start in range(0, len(mine), batch_size):
+        if requested():  # a pool worker interrupted by Ctrl-C (solo runs get KeyboardInterrupt instead)
+            raise Interrupted("interrupted during the final evaluation; the trained checkpoint is kept: "
+                              "run the same command again to evaluate it")  # fmt: skip
         idx = mine[start : start + batch_size]
         batch = [scans[i] for i in idx]
         preds = backbone.predict(batch, device)

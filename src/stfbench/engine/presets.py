@@ -39,8 +39,7 @@ class Preset:
     warmup: float = 0.05  # share of the iterations with a linear warm-up
     backbone: str = "rangeunet"
     backbone_params: Mapping[str, Any] = field(default_factory=dict)
-    checkpoint_every: int = 100
-    budget_s: int = 0  # wall-time target of a source_only run on this machine, for documentation
+    checkpoint_every: int = 100  # how often a checkpoint is written: not part of the schedule's hash
 
     def total_iterations(self, n_source: int) -> int:
         if self.iterations is not None:
@@ -56,12 +55,25 @@ class Preset:
         progress = (iteration - warm) / max(1, total - warm)
         return self.lr * 0.5 * (1.0 + math.cos(math.pi * progress))
 
-    def as_dict(self) -> dict[str, Any]:
+    def schedule(self) -> dict[str, Any]:
+        """The fields that decide a run's results, recorded and hashed into its record's key; the
+        description and how often checkpoints are written change no number, so they are left out."""
         from dataclasses import asdict
 
         d = asdict(self)
         d["backbone_params"] = dict(self.backbone_params)
+        for key in ("description", "checkpoint_every"):
+            del d[key]
         return d
+
+    @classmethod
+    def from_schedule(cls, schedule: Mapping[str, Any]) -> Preset:
+        """The preset a record or checkpoint was made with, from its stored schedule (one source of truth:
+        a preset edited or removed since does not change what an old checkpoint is evaluated with)."""
+        from dataclasses import fields
+
+        known = {f.name for f in fields(cls)}
+        return cls(**{"description": "as recorded", **{k: v for k, v in schedule.items() if k in known}})
 
 
 PRESETS: Mapping[str, Preset] = {
@@ -76,7 +88,6 @@ PRESETS: Mapping[str, Preset] = {
             batch_size=2,
             iterations=40,
             checkpoint_every=20,
-            budget_s=60,
         ),
         Preset(
             "quick",
@@ -86,7 +97,6 @@ PRESETS: Mapping[str, Preset] = {
             8,
             batch_size=2,
             iterations=200,
-            budget_s=70,
         ),
         Preset(
             "cpu",
@@ -96,7 +106,6 @@ PRESETS: Mapping[str, Preset] = {
             16,
             batch_size=2,
             iterations=200,
-            budget_s=70,
         ),
         Preset(
             "paper",

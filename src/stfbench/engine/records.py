@@ -4,7 +4,10 @@
 config and its hash, the summed 19 x 19 confusion matrices overall and per weather and per scan (so
 every metric can be recomputed), per-class IoU and mIoU under each protocol, the training curve, wall
 times, library versions, the git commit and the data fingerprints. Records are written atomically; a
-complete record with the same config hash is reused unless ``--force``.
+complete record with the same config hash is reused unless ``--force``, and one with another hash (other
+data, threads, code version, parameters) is never replaced without ``--force``
+(:func:`config_differences` says what differs). While a run is in progress its process holds the
+record's lock (:class:`RecordLock`), so two processes never train the same record at once.
 """
 
 from __future__ import annotations
@@ -21,6 +24,7 @@ import numpy as np
 import torch
 
 from .. import __version__
+from ..errors import StfbenchError
 from ..formats import write_bytes_atomic
 from ..metrics import PROTOCOLS, WeatherConfusion
 
@@ -38,17 +42,115 @@ def record_path(runs_dir: Path, config: dict[str, Any]) -> Path:
     )  # fmt: skip
 
 
-def load_record(path: Path) -> dict[str, Any] | None:
+#: What every consumer of a record reads (tables, statistics, regress); a record lacking one is damaged.
+_RECORD_KEYS = ("config_hash", "config", "metrics", "confusion", "per_scan", "environment")
+_CONFIG_KEYS = ("method", "variant", "seed", "preset", "schedule", "backbone", "source", "target", "data")
+
+
+def read_record(path: Path) -> dict[str, Any]:
+    """The complete run record at ``path``, or an error saying why it is not one (unreadable, not JSON,
+    not an object, another format, not complete, missing keys)."""
+    path = Path(path)
     try:
         record = json.loads(path.read_text())
-    except (OSError, ValueError):
+    except OSError as err:
+        raise StfbenchError(f"{path}: cannot read ({err.strerror or err})") from None
+    except UnicodeDecodeError:
+        raise StfbenchError(f"{path}: not a run record (not UTF-8 text)") from None
+    except ValueError as err:
+        raise StfbenchError(f"{path}: not a run record (invalid JSON: {err}; truncated?)") from None
+    if not isinstance(record, dict):
+        raise StfbenchError(f"{path}: not a run record (a JSON {type(record).__name__}, not an object)")
+    if record.get("format") != FORMAT:
+        raise StfbenchError(f"{path}: not a run record of format {FORMAT} (format {record.get('format')!r})")
+    if record.get("status") != "complete":
+        raise StfbenchError(f"{path}: an incomplete run record (status {record.get('status')!r})")
+    missing = [k for k in _RECORD_KEYS if k not in record]
+    config = record.get("config")
+    if isinstance(config, dict):
+        missing += [f"config.{k}" for k in _CONFIG_KEYS if k not in config]
+    elif "config" not in missing:
+        missing.append("config (not an object)")
+    per_scan = record.get("per_scan")
+    if "per_scan" not in missing and (
+        not isinstance(per_scan, list) or not all(isinstance(r, dict) and {"id", "cm"} <= set(r) for r in per_scan)
+    ):
+        missing.append("per_scan (a list of {id, weather, cm})")
+    if missing:
+        raise StfbenchError(f"{path}: a damaged run record (missing or malformed: {', '.join(missing)})")
+    return record
+
+
+def load_record(path: Path) -> dict[str, Any] | None:
+    """The complete record at ``path``, or None where there is none or it is damaged (the engine then
+    reruns it; tables use :func:`read_record`, which says why)."""
+    try:
+        return read_record(path)
+    except StfbenchError:
         return None
-    return record if record.get("format") == FORMAT and record.get("status") == "complete" else None
 
 
-def reusable(path: Path, hash_: str) -> dict[str, Any] | None:
-    record = load_record(path)
-    return record if record is not None and record.get("config_hash") == hash_ else None
+def config_differences(old: Any, new: Any, where: str = "") -> list[str]:
+    """The dotted keys at which two configurations differ, each with both values (``threads: 1 -> 2``)."""
+    if isinstance(old, dict) and isinstance(new, dict):
+        out = []
+        for key in sorted(set(old) | set(new), key=str):
+            name = f"{where}.{key}" if where else str(key)
+            if key not in old or key not in new:
+                out.append(f"{name}: {'absent' if key not in old else old[key]!r} -> "
+                           f"{'absent' if key not in new else new[key]!r}")  # fmt: skip
+            else:
+                out += config_differences(old[key], new[key], name)
+        return out
+    return [] if old == new else [f"{where}: {old!r} -> {new!r}"]
+
+
+class RecordLock:
+    """An exclusive, non-blocking lock on one record (``.<name>.lock`` beside it), held while it runs.
+
+    ``flock`` locks vanish with their process, so a killed run never leaves a record locked; the lock
+    file says which process holds it.
+    """
+
+    def __init__(self, record: Path):
+        self.path = Path(record).with_name(f".{Path(record).name}.lock")
+        self.fd: int | None = None
+
+    def __enter__(self) -> RecordLock:
+        import fcntl
+        import os
+
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        while True:
+            fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o666)
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                holder = os.pread(fd, 64, 0).decode(errors="replace").strip() or "unknown"
+                os.close(fd)
+                raise StfbenchError(
+                    f"{self.path.with_name(self.path.name[1:-5])}: another stfbench process (pid {holder}) is "
+                    "running this record; wait for it to finish or stop it"
+                ) from None
+            try:
+                same = os.stat(self.path).st_ino == os.fstat(fd).st_ino  # not unlinked by a releasing holder
+            except FileNotFoundError:
+                same = False
+            if same:
+                break
+            os.close(fd)
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, str(os.getpid()).encode(), 0)
+        self.fd = fd
+        return self
+
+    def __exit__(self, *exc) -> None:
+        import os
+
+        if self.fd is not None:
+            self.path.unlink(missing_ok=True)
+            os.close(self.fd)
+            self.fd = None
 
 
 def write_record(path: Path, record: dict[str, Any]) -> None:

@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import StfbenchError
-from .records import environment, load_record, write_record
+from .records import config_differences, environment, read_record, write_record
 
 TOLERANCE = 1.0  # mIoU percentage points, where the platform differs from the record's
 #: what decides floating-point results: library versions, the kernels torch dispatches to, threads
@@ -48,10 +48,7 @@ def committed(records_dir: Path) -> Iterator[tuple[Path, dict[str, Any]]]:
     if not paths:
         raise StfbenchError(f"{records_dir}: no run records (seed*.json) to check; create them with --update")
     for path in paths:
-        record = load_record(path)
-        if record is None:
-            raise StfbenchError(f"{path}: not a complete stfbench run record")
-        yield path, record
+        yield path, read_record(path)
 
 
 def same_platform(record: dict[str, Any]) -> bool:
@@ -64,9 +61,10 @@ def compare(old: dict[str, Any], new: dict[str, Any], exact: bool) -> list[str]:
     """Every difference between two records of the same configuration, each naming the metric."""
     problems = []
     if old["config_hash"] != new["config_hash"]:
+        changed = config_differences(old["config"], new["config"])
         problems.append(
             f"configuration changed (hash {old['config_hash']} -> {new['config_hash']}): "
-            "the code now resolves this record's settings differently"
+            f"the code now resolves this record's settings differently ({'; '.join(changed[:4]) or 'same keys'})"
         )
     for protocol, by_weather in old["metrics"].items():
         for weather, report in by_weather.items():

@@ -19,13 +19,25 @@ from .. import __version__
 from ..backbones import get_backbone
 from ..config import as_dict, coerce
 from ..errors import StfbenchError
+from ..formats import remove_stale_temporaries
 from ..methods import get_method, method_params, methods, variant_name
 from .data import DataSpec, open_source, open_target, parse_spec
 from .ddp import SOLO, World, init_world
 from .evaluate import evaluate, sparse
 from .presets import Preset, get_preset
-from .records import FORMAT, config_hash, environment, metrics, record_path, reusable, write_record
-from .train import Interrupted, configure_torch, train
+from .records import (
+    FORMAT,
+    RecordLock,
+    config_differences,
+    config_hash,
+    environment,
+    load_record,
+    metrics,
+    record_path,
+    write_record,
+)  # fmt: skip
+from .stop import Interrupted, init_worker, requested, sigint_blocked
+from .train import configure_torch, train
 
 
 @dataclass
@@ -67,6 +79,12 @@ def resolve(request: Request) -> tuple[Preset, DataSpec, DataSpec, list[Job]]:
     variants = request.variants or [(name, request.sets) for name in names]
     if not request.seeds:
         raise StfbenchError("--seeds needs at least one seed")
+    bad_seeds = [s for s in request.seeds if not isinstance(s, int) or s < 0]
+    if bad_seeds:
+        raise StfbenchError(f"--seeds {bad_seeds[0]}: a seed is an integer >= 0")
+    for name, value in (("--jobs", request.jobs), ("--threads", request.threads)):
+        if not isinstance(value, int) or value < 1:
+            raise StfbenchError(f"{name} {value}: expected an integer >= 1")
     backbone_cls = get_backbone(preset.backbone)
     jobs, planned = [], set()
     for name, sets in variants:
@@ -80,7 +98,7 @@ def resolve(request: Request) -> tuple[Preset, DataSpec, DataSpec, list[Job]]:
         for seed in request.seeds:
             config = {
                 "method": name, "params": as_dict(params), "variant": variant_name(cls, params), "seed": int(seed),
-                "preset": preset.name, "schedule": preset.as_dict(), "backbone": preset.backbone,
+                "preset": preset.name, "schedule": preset.schedule(), "backbone": preset.backbone,
                 "backbone_params": resolved_backbone, "source": source.kind, "target": target.kind,
                 "threads": request.threads, "device": request.device, "stfbench": __version__,
                 "world_size": int(os.environ.get("WORLD_SIZE", "1")),
@@ -100,7 +118,18 @@ def _finish_plan(request: Request, jobs: list[Job], source_fp: str, target_fp: s
 def execute(
     job: Job, request: Request, world: World = SOLO, progress: Callable[[str, int, int], None] | None = None
 ) -> dict[str, Any]:
-    """Train, evaluate and write the record of one job (data already generated)."""
+    """Train, evaluate and write the record of one job (data already generated), holding its lock."""
+    if requested():
+        raise Interrupted(f"{job.record}: not started (interrupted)")
+    if not world.main:
+        return _execute(job, request, world, progress)
+    with RecordLock(job.record):
+        for stale in (job.record, job.checkpoint):  # left by a write that was killed half-way
+            remove_stale_temporaries(stale)
+        return _execute(job, request, world, progress)
+
+
+def _execute(job: Job, request: Request, world: World, progress) -> dict[str, Any]:
     configure_torch(request.threads, request.device)
     device = torch.device(request.device)
     preset = get_preset(request.preset)
@@ -163,38 +192,63 @@ def _worker(job: Job, request: Request) -> dict[str, Any]:
     return execute(job, request)
 
 
+def _folders(request: Request) -> None:
+    """``--runs`` and ``--checkpoints`` must be folders this process can write, found before training."""
+    for flag, folder in (("--runs", request.runs_dir), ("--checkpoints", request.checkpoints)):
+        folder = Path(folder)
+        if folder.exists() and not folder.is_dir():
+            raise StfbenchError(f"{flag} {folder}: is a file, not a folder")
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+        except OSError as err:
+            raise StfbenchError(f"{flag} {folder}: cannot create it ({err.strerror or err})") from None
+
+
+def _plan(request: Request, jobs: list[Job]) -> tuple[list[Job], list[tuple[Job, dict[str, Any]]]]:
+    """Jobs to run, and complete records to reuse. A complete record of *another* configuration at a
+    job's path is never replaced without ``--force``: the whole request is refused, naming what differs."""
+    todo, reuse, conflicts = [], [], []
+    for job in jobs:
+        existing = load_record(job.record)
+        if existing is None or request.force:
+            todo.append(job)
+        elif existing.get("config_hash") == job.hash:
+            reuse.append((job, existing))
+        else:
+            conflicts.append((job, config_differences(existing.get("config", {}), job.config)))
+    if conflicts:
+        shown = "; ".join(f"{job.record} ({', '.join(diff[:4]) or 'config hash'})" for job, diff in conflicts[:3])
+        more = f" and {len(conflicts) - 3} more" if len(conflicts) > 3 else ""
+        raise StfbenchError(
+            f"complete records of another configuration exist where this run would write: {shown}{more}; "
+            "nothing was run: pass --force to replace them, or give another --runs folder to keep both"
+        )
+    return todo, reuse
+
+
 def run(
     request: Request,
     progress: Callable[[str, int, int], None] | None = None,
     report: Callable[[Job, dict[str, Any] | None, BaseException | None, bool], None] | None = None,
 ) -> list[tuple[Job, dict[str, Any] | None, BaseException | None]]:
-    """Run every job of ``request``; a failing job is reported and the others still run."""
+    """Run every job of ``request``; a failing job is reported and the others still run.
+
+    Ctrl-C stops every running job after its current step (its checkpoint is kept), starts no queued
+    job and raises :class:`~stfbench.engine.stop.Interrupted`; the same command resumes.
+    """
     preset, source, target, jobs = resolve(request)
+    _folders(request)
     world = init_world(request.device)
     fp = prepare_data(request, preset, source, target, (lambda d, t: progress("data", d, t)) if progress else None)
     _finish_plan(request, jobs, *fp)
+    todo, reuse = _plan(request, jobs)
     results: list[tuple[Job, dict[str, Any] | None, BaseException | None]] = []
-    todo = []
-    for job in jobs:
-        existing = None if request.force else reusable(job.record, job.hash)
-        if existing is not None:
-            results.append((job, existing, None))
-            if report:
-                report(job, existing, None, True)
-        else:
-            todo.append(job)
+    for job, existing in reuse:
+        results.append((job, existing, None))
+        if report:
+            report(job, existing, None, True)
     if request.jobs > 1 and world.size == 1 and len(todo) > 1:
-        import multiprocessing
-
-        with ProcessPoolExecutor(max_workers=request.jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
-            futures = {pool.submit(_worker, job, request): job for job in todo}
-            for future in as_completed(futures):
-                job = futures[future]
-                err = future.exception()
-                rec = None if err else future.result()
-                results.append((job, rec, err))
-                if report:
-                    report(job, rec, err, False)
+        results += _run_pool(request, todo, report)
     else:
         for job in todo:
             try:
@@ -211,6 +265,49 @@ def run(
     return results
 
 
+def _run_pool(
+    request: Request, todo: list[Job], report
+) -> list[tuple[Job, dict[str, Any] | None, BaseException | None]]:
+    """``todo`` in ``request.jobs`` worker processes (spawned: each one thread, its own torch)."""
+    import multiprocessing
+    from concurrent.futures import wait
+
+    ctx = multiprocessing.get_context("spawn")
+    event = ctx.Event()
+    results: list[tuple[Job, dict[str, Any] | None, BaseException | None]] = []
+    futures: dict[Any, Job] = {}
+    killed = False
+    pool = ProcessPoolExecutor(max_workers=request.jobs, mp_context=ctx, initializer=init_worker, initargs=(event,))
+    try:
+        with sigint_blocked():  # the workers start with SIGINT blocked, until init_worker handles it
+            futures = {pool.submit(_worker, job, request): job for job in todo}
+        for future in as_completed(futures):
+            job = futures[future]
+            err = future.exception()
+            rec = None if err else future.result()
+            results.append((job, rec, err))
+            if report:
+                report(job, rec, err, False)
+    except KeyboardInterrupt:
+        event.set()  # queued jobs start nothing; running ones stop after their current step
+        for future in futures:
+            future.cancel()
+        try:
+            wait(futures)
+        except KeyboardInterrupt:  # a second Ctrl-C: do not wait for the current steps
+            killed = True
+            for process in list(getattr(pool, "_processes", None) or {}.values()):
+                process.terminate()
+        stopped = sum(1 for f in futures if f.done() and not f.cancelled() and isinstance(f.exception(), Interrupted))
+        raise Interrupted(
+            f"interrupted: {stopped} running job(s) stopped after their current step with their checkpoints "
+            "kept, and no queued job was started; run the same command again to resume"
+        ) from None
+    finally:
+        pool.shutdown(wait=not killed, cancel_futures=True)
+    return results
+
+
 def evaluate_checkpoint(
     checkpoint: Path, target_spec: str, device: str = "cpu", export: Path | None = None, threads: int = 1,
     scans: int | None = None,
@@ -220,14 +317,20 @@ def evaluate_checkpoint(
     from ..datasets import export_predictions
     from .train import load_checkpoint
 
+    if scans is not None and (not isinstance(scans, int) or scans < 1):
+        raise StfbenchError(f"--scans {scans}: expected an integer >= 1")
+    if export is not None and Path(export).exists() and not Path(export).is_dir():
+        raise StfbenchError(f"--export-predictions {export}: is a file, not a folder")
     configure_torch(threads, device)
     state = load_checkpoint(Path(checkpoint))
-    if state.get("format") != "stfbench-checkpoint/1":
-        raise StfbenchError(f"{checkpoint}: not an stfbench checkpoint")
-    model = build_backbone(state["backbone_name"], **state["backbone_params"])
-    model.load_state_dict(state["backbone"])
+    try:
+        model = build_backbone(state["backbone_name"], **state["backbone_params"])
+        model.load_state_dict(state["backbone"])
+        preset = Preset.from_schedule(state["config"]["schedule"])
+    except (KeyError, TypeError, RuntimeError) as err:
+        why = " ".join(str(err).split())[:300]  # load_state_dict's message spans lines
+        raise StfbenchError(f"{checkpoint}: a damaged stfbench checkpoint ({type(err).__name__}: {why})") from None
     model = model.to(device).eval()
-    preset = get_preset(state["config"]["preset"])
     if scans is not None:
         from dataclasses import replace
 

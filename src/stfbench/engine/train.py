@@ -10,7 +10,6 @@ checkpoint and stops.
 
 from __future__ import annotations
 
-import signal
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -26,14 +25,11 @@ from ..methods import Method, MethodContext, Step, get_method, method_params
 from .ddp import SOLO, World
 from .presets import Preset
 from .seeds import Streams
+from .stop import Interrupted, catching, requested
 
 
 class TrainingError(StfbenchError):
     """Training stopped: a non-finite loss or an interruption; the message says what was kept."""
-
-
-class Interrupted(TrainingError):
-    pass
 
 
 @dataclass
@@ -75,11 +71,42 @@ def _save(path: Path, payload: dict[str, Any]) -> None:
     write_bytes_atomic(path, buf.getvalue())
 
 
+CHECKPOINT_FORMAT = "stfbench-checkpoint/1"
+_CHECKPOINT_KEYS = ("config_hash", "config", "iteration", "backbone_name", "backbone_params", "backbone", "curve")
+
+
+def _one_line(err: BaseException) -> str:
+    return " ".join(str(err).split())[:300] or type(err).__name__
+
+
 def load_checkpoint(path: Path) -> dict[str, Any]:
+    """A checkpoint's contents, loaded with torch's ``weights_only`` unpickler: tensors and plain
+    containers only, so a ``.pt`` file can never run code. Anything else is refused, naming the file."""
+    import pickle
+
+    path = Path(path)
+    if not path.is_file():
+        raise StfbenchError(f"{path}: {'is a folder, not a' if path.is_dir() else 'no such'} checkpoint file")
     try:
-        return torch.load(path, map_location="cpu", weights_only=False)
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as err:
+        if "global" not in str(err).lower():  # not a forbidden object: a file that is no pickle at all
+            raise StfbenchError(f"{path}: not a readable stfbench checkpoint ({_one_line(err)})") from None
+        why = next((line.strip() for line in str(err).splitlines() if "global" in line.lower()), "not plain data")
+        raise StfbenchError(
+            f"{path}: refused: it holds objects other than tensors and plain containers ({why}); "
+            "stfbench checkpoints never do, and loading such a file could run code"
+        ) from None
     except Exception as err:  # noqa: BLE001 - any unreadable file is the same problem to the user
-        raise StfbenchError(f"{path}: not a readable stfbench checkpoint ({err})") from None
+        raise StfbenchError(f"{path}: not a readable stfbench checkpoint ({_one_line(err)})") from None
+    if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
+        raise StfbenchError(f"{path}: not an stfbench checkpoint (no format {CHECKPOINT_FORMAT!r})")
+    missing = [k for k in _CHECKPOINT_KEYS if k not in state]
+    if missing or not isinstance(state["backbone"], dict) or not isinstance(state["config"], dict):
+        raise StfbenchError(
+            f"{path}: a damaged stfbench checkpoint (missing or malformed: {', '.join(missing) or 'backbone'})"
+        )
+    return state
 
 
 def train(
@@ -117,24 +144,18 @@ def train(
 
     def snapshot(iteration: int) -> dict[str, Any]:
         return {
-            "format": "stfbench-checkpoint/1", "config_hash": config_hash, "config": config, "iteration": iteration,
+            "format": CHECKPOINT_FORMAT, "config_hash": config_hash, "config": config, "iteration": iteration,
             "backbone_name": config["backbone"], "backbone_params": config["backbone_params"],
             "backbone": backbone.state_dict(), "modules": None if modules is None else modules.state_dict(),
             "optimizer": optimizer.state_dict(), "method_state": method.state(), "curve": curve,
         }  # fmt: skip
 
-    stop = {"flag": False}
-
-    def on_sigint(signum, frame):
-        stop["flag"] = True
-
-    previous = signal.signal(signal.SIGINT, on_sigint) if _main_thread() else None
     t0 = time.perf_counter()
     sums: dict[str, float] = {}
     count = 0
     chunk = max(1, total // 50)
     last_saved = start
-    try:
+    with catching():
         backbone.train()
         if modules is not None:
             modules.train()
@@ -172,19 +193,11 @@ def train(
             done = it + 1
             if progress:
                 progress(done, total, float(loss.detach()))
-            if world.main and (done % preset.checkpoint_every == 0 or done == total or stop["flag"]):
+            stopping = requested()
+            if world.main and (done % preset.checkpoint_every == 0 or done == total or stopping):
                 _save(checkpoint, snapshot(done))
                 last_saved = done
-            if stop["flag"]:
+            if stopping:
                 raise Interrupted(f"interrupted after step {done} of {total}; the checkpoint {checkpoint} is kept: "
                                   "run the same command again to resume")  # fmt: skip
-    finally:
-        if previous is not None:
-            signal.signal(signal.SIGINT, previous)
     return Trained(backbone, method, curve, time.perf_counter() - t0, start, total)
-
-
-def _main_thread() -> bool:
-    import threading
-
-    return threading.current_thread() is threading.main_thread()

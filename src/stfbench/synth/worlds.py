@@ -34,7 +34,7 @@ import numpy as np
 
 from ..datasets import SemanticKITTI, SemanticSTF, SynLiDAR
 from ..errors import StfbenchError
-from ..formats import write_bytes_atomic
+from ..formats import DIR_MODE, write_bytes_atomic
 from ..scan import Scan
 from ..taxonomy import SEMANTICSTF_INVALID, WEATHERS, get_label_map
 from .raycast import Sweep, sweep
@@ -114,7 +114,7 @@ class _Tree:
             raise StfbenchError(f"{self.out}: cannot write here ({err.strerror})") from None
 
     def __enter__(self) -> Path:
-        self.tmp.chmod(0o755)  # mkdtemp makes it private; the finished tree is an ordinary folder
+        self.tmp.chmod(DIR_MODE)  # mkdtemp makes it private; the finished tree is an ordinary folder (umask)
         return self.tmp
 
     def __exit__(self, exc_type, exc, tb) -> None:

@@ -1,0 +1,55 @@
+"""Where stfbench keeps its caches, with a fallback for machines whose home folder cannot be written.
+
+Two caches exist: the synthetic trees and file digests (``$STFBENCH_CACHE``, default
+``$XDG_CACHE_HOME/stfbench`` or ``~/.cache/stfbench``) and numba's compiled kernels (beside the
+source, or numba's user cache under the same cache home). On a read-only install with an unwritable
+``$HOME`` (containers, CI sandboxes) numba cannot cache at all and raises at import, so every command,
+``--help`` included, would fail: there both caches move to a per-user temporary folder instead.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+
+def _writable(folder: Path) -> bool:
+    """Can a file be created in ``folder`` (made if missing)? Tried, not guessed from the mode bits."""
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=folder):
+            return True
+    except OSError:
+        return False
+
+
+def _temporary(name: str) -> Path:
+    uid = os.getuid() if hasattr(os, "getuid") else "user"
+    return Path(tempfile.gettempdir()) / f"stfbench-{uid}" / name
+
+
+def cache_home() -> Path:
+    """``$XDG_CACHE_HOME`` or ``~/.cache`` if stfbench can write there, else a per-user temporary folder."""
+    home = Path(os.environ.get("XDG_CACHE_HOME") or Path("~/.cache").expanduser())
+    return home if _writable(home) else _temporary("cache")
+
+
+def cache_root() -> Path:
+    """The stfbench cache: ``$STFBENCH_CACHE`` if set, else ``cache_home() / "stfbench"``."""
+    given = os.environ.get("STFBENCH_CACHE")
+    return Path(given) if given else cache_home() / "stfbench"
+
+
+def numba_cache_dir(package: Path) -> str | None:
+    """A ``NUMBA_CACHE_DIR`` for numba where it has nowhere to cache (None: numba's own choice works).
+
+    numba caches in the source's ``__pycache__`` or, failing that, under the user's cache home.
+    """
+    if os.environ.get("NUMBA_CACHE_DIR"):
+        return None
+    if _writable(package / "__pycache__"):
+        return None
+    if _writable(Path(os.environ.get("XDG_CACHE_HOME") or Path("~/.cache").expanduser()) / "numba"):
+        return None
+    return str(_temporary("numba"))
