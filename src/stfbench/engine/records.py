@@ -161,12 +161,20 @@ def metrics(confusion: WeatherConfusion) -> dict[str, Any]:
     return {p: {tag: r.as_dict() for tag, r in confusion.scores(p).items()} for p in PROTOCOLS}
 
 
+#: What decides a run's numbers in the repository: ``+dirty`` means one of these has uncommitted changes.
+#: Results (``results/``), the README and tests do not count, so writing records never makes a run "dirty".
+CODE_PATHS = ("src", "methods", "pyproject.toml")
+
+
 def git_commit() -> str | None:
+    """The commit of the code that makes this run, ``+dirty`` where :data:`CODE_PATHS` have changes."""
     here = Path(__file__).resolve().parent
     try:
         out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True, timeout=5)
-        status = ["git", "status", "--porcelain", "--untracked-files=no"]  # untracked logs do not change the code
-        dirty = subprocess.run(status, cwd=here, capture_output=True, text=True, timeout=5)
+        top = subprocess.run(["git", "rev-parse", "--show-toplevel"], cwd=here, capture_output=True, text=True,
+                             timeout=5).stdout.strip() or str(here)  # fmt: skip
+        status = ["git", "status", "--porcelain", "--untracked-files=no", "--", *CODE_PATHS]
+        dirty = subprocess.run(status, cwd=top, capture_output=True, text=True, timeout=5)
     except (OSError, subprocess.SubprocessError):
         return None
     if out.returncode:
