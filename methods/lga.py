@@ -30,12 +30,19 @@ Paper (Algorithm 1, eqs 1-7), with the decisions where it is silent:
   Reward ``L_drop - L_sj - lambda gt_ratio`` with ``gt_ratio`` the region's share of thing points
   (``gt_ratio=released``: every label but car, ignore included, the released code's bug).
 * Loss (eqs 4-7): ``L_before + alpha L_after + eta L_ent``; class weights ``w_c = (n_c + 1)^-1/2`` of the
-  batch, normalised to mean 1; ``L_after`` weights each point of the dropped branch by ``(1 + kappa
-  s_i)``; ``L_ent`` is the mean softmax entropy of both branches. Defaults alpha 1, eta 0.1, kappa 1
+  batch, normalised to mean 1 over the classes present; ``L_after`` weights each point of the dropped
+  branch by ``(1 + kappa s_i)``; both are divided by the branch's N supervised points, as eqs 4-5 write
+  them (so kappa scales ``L_after``, it does not only move weight between points); ``L_ent`` is the
+  mean softmax entropy of both branches. Defaults alpha 1, eta 0.1, kappa 1
   (the paper gives no values, only alpha >= 1, eta >= 0).
 * Components (``--set circular=... local=... drop=...``), the seven rows of the paper's Table III:
   with ``drop=false`` there is no DQN and no region drop; the second term is the
   ``(1 + kappa s_i)``-weighted loss of the SJ branch itself, so C and L still act through ``s_i``.
+  ``drops`` (not in the paper; default 1, the paper's one region): the DQN picks that many regions per
+  scan (its greedy picks are distinct regions), each pick one transition, the scan's loss change their
+  shared reward; epsilon's decay counts every pick. One 1 m region is well under 1 % of a scan (the
+  records' ``training.stats.drop_share`` says how much), so ``drops`` with larger ``region`` cells is
+  the "drop that can matter" variant beside the paper's setting.
   ``window`` and ``k`` give Table II (default 256, 16); ``knn_mapping=released`` reproduces the released
   index bug (neighbours from an unrelated azimuth wedge).
 
@@ -53,16 +60,15 @@ from typing import Literal
 import numpy as np
 import torch
 import torch.nn.functional as F
-from stfbench_methods.lidarweather import gt_ratio
 from torch import nn
 
 from stfbench import augment as A
 from stfbench import pointdrop as P
 from stfbench.config import param
 from stfbench.geometry import group_means, voxel_groups
-from stfbench.methods import Method
+from stfbench.methods import Method, class_weights
 from stfbench.neighbours import local_statistics, neighbourhoods
-from stfbench.taxonomy import IGNORE, NUM_CLASSES
+from stfbench.taxonomy import IGNORE
 
 
 @dataclass(frozen=True)
@@ -83,6 +89,7 @@ class Params:
     gt_lambda: float = param(0.5, "penalty on gt_ratio", ge=0)
     gt_ratio: Literal["things", "released"] = param("things", "what gt_ratio counts")
     eps_decay: float = param(0.2, "epsilon decay, share of the run's samples", gt=0, le=1)
+    drops: int = param(1, "regions dropped per scan (the paper: one)", ge=1)
 
 
 class Adapter(nn.Module):
@@ -142,21 +149,16 @@ def geometry(scan, params: Params) -> Cues:
     return Cues(inverse, v, nbr, mu.astype(np.float32), d, s)
 
 
-def class_weights(labels: torch.Tensor) -> torch.Tensor:
-    """``(n_c + 1)^-1/2`` over the batch's labelled points, normalised to mean 1 over present classes."""
-    counts = torch.bincount(labels[labels != IGNORE], minlength=NUM_CLASSES).float()
-    w = (counts + 1).rsqrt()
-    present = counts > 0
-    return w / w[present].mean() if present.any() else torch.ones(NUM_CLASSES, device=labels.device)
-
-
 def weighted_ce(out, labels, weights, point_weight=None):
+    """Eqs 4-5: ``(1 / N) sum_i w_{y_i} (1 + kappa s_i) CE_i`` over the N supervised points (``point_weight``
+    is ``1 + kappa s_i``; None for eq 4). Normalised by N as the paper writes it, not by the weights'
+    sum, so kappa scales ``L_after``: with every ``s_i`` = 1 it is ``(1 + kappa)`` times eq 4."""
     mask = out.train_mask & (labels != IGNORE)
     if not mask.any():
         return out.logits.sum() * 0.0
     ce = F.cross_entropy(out.logits[mask], labels[mask], reduction="none")
     w = weights[labels[mask]] * (1.0 if point_weight is None else point_weight[mask])
-    return (w * ce).sum() / w.sum().clamp_min(1e-12)
+    return (w * ce).sum() / mask.sum()
 
 
 def mean_entropy(out):
@@ -173,8 +175,9 @@ class LGA(Method):
         super().__init__(params, context)
         self.adapter = Adapter(params.cue_dim) if params.drop else None
         state_dim = params.cue_dim + 3 + 2 + 1 + 2
-        decay = max(1.0, params.eps_decay * context.iterations * context.batch_size)
-        self.dqn = P.RegionDQN(P.DQNConfig(state_dim=state_dim, eps_decay=decay), seed=0) if params.drop else None
+        decay = max(1.0, params.eps_decay * context.iterations * context.batch_size * params.drops)
+        config = P.DQNConfig(state_dim=state_dim, eps_decay=decay)
+        self.dqn = P.RegionDQN(config, seed=context.seed) if params.drop else None
         self._transitions: list = []
 
     def modules(self):
@@ -196,18 +199,21 @@ class LGA(Method):
         rest = np.concatenate([d_mean, np.log1p(counts)[:, None] / 5.0, u_k[:, None], np.full((r, 1), u)], 1)
         return index, voxel_region, torch.from_numpy(rest.astype(np.float32))
 
-    def _choose(self, voxel_region, rest, inputs, rng) -> tuple[int, int]:
-        """Epsilon-greedy ``(region, ratio)``; every region's cues (``F_k`` = mean ``g``, no gradient) are
-        computed only for a greedy choice, the one that reads them."""
+    def _choose(self, voxel_region, rest, inputs, rng, taken: set[int], cache: dict) -> tuple[int, int]:
+        """Epsilon-greedy ``(region, ratio)``, a greedy choice among the regions not ``taken`` yet; every
+        region's cues (``F_k`` = mean ``g``, no gradient) are computed only for a greedy choice, the one
+        that reads them, and once per scan (``cache``)."""
         explored = self.dqn.explore(len(rest), rng)
         if explored is not None:
             return explored
-        with torch.no_grad():
-            g = self.adapter(torch.arange(len(voxel_region), device=inputs[0].device), *inputs)
-            vr = torch.from_numpy(voxel_region).to(g.device)
-            n_vox = torch.bincount(vr, minlength=len(rest)).clamp_min(1)[:, None].float()
-            g_mean = torch.zeros(len(rest), g.shape[1], device=g.device).index_add_(0, vr, g) / n_vox
-            return self.dqn.greedy(torch.cat([g_mean.cpu(), rest], 1))  # the Q-network is on the CPU
+        if "states" not in cache:
+            with torch.no_grad():
+                g = self.adapter(torch.arange(len(voxel_region), device=inputs[0].device), *inputs)
+                vr = torch.from_numpy(voxel_region).to(g.device)
+                n_vox = torch.bincount(vr, minlength=len(rest)).clamp_min(1)[:, None].float()
+                g_mean = torch.zeros(len(rest), g.shape[1], device=g.device).index_add_(0, vr, g) / n_vox
+            cache["states"] = torch.cat([g_mean.cpu(), rest], 1)  # the Q-network is on the CPU
+        return self.dqn.greedy(cache["states"], exclude=taken)
 
     def training_step(self, step):
         p = self.params
@@ -227,14 +233,19 @@ class LGA(Method):
             cues = geometry(scan, p)
             inputs = cues.inputs(step.device)
             index, voxel_region, rest = self._regions(scan, cues, ent[lo:hi])
-            region, ratio = self._choose(voxel_region, rest, inputs, step.rng)
-            rows = torch.from_numpy(np.flatnonzero(voxel_region == region)).to(step.device)
-            g_region = self.adapter(rows, *inputs).mean(0)  # the chosen region's cues, with gradient
-            state = torch.cat([g_region, rest[region].to(step.device)])
-            keep = P.drop_region(index, region, self.dqn.config.ratios[ratio], step.rng)
+            keep, picks, taken, cache = np.ones(len(scan), bool), [], set(), {}
+            for _ in range(p.drops):
+                region, ratio = self._choose(voxel_region, rest, inputs, step.rng, taken, cache)
+                taken.add(region)
+                rows = torch.from_numpy(np.flatnonzero(voxel_region == region)).to(step.device)
+                g_region = self.adapter(rows, *inputs).mean(0)  # the chosen region's cues, with gradient
+                state = torch.cat([g_region, rest[region].to(step.device)])
+                keep &= P.drop_region(index, region, self.dqn.config.ratios[ratio], step.rng)
+                picks.append((region, state, ratio, P.gt_ratio(scan.labels[index == region], p.gt_ratio)))
+            self.log("drop_share", 1.0 - keep.mean() if len(keep) else 0.0)
             dropped.append(scan.subset(keep))
             s_kept.append(cues.s[keep])
-            chosen.append((state, ratio, gt_ratio(scan.labels[index == region], p.gt_ratio), index[keep] == region))
+            chosen.append((picks, index[keep]))
         out_d = step.forward(dropped)
         labels_d = step.labels(dropped)
         s = torch.from_numpy(np.concatenate(s_kept)).to(step.device)
@@ -243,19 +254,22 @@ class LGA(Method):
         after = P.scan_losses(out_d, labels_d).cpu().numpy()
         ent_d = P.entropy(out_d.logits).cpu().numpy()
         self._transitions, td = [], []
-        for b, (state, ratio, protected, in_region) in enumerate(chosen):
+        for b, (picks, kept) in enumerate(chosen):  # one transition per drop; a scan's drops share its reward
             lo, hi = int(out_d.offsets[b]), int(out_d.offsets[b + 1])
             e = ent_d[lo:hi]
-            nxt = state.detach().clone()
-            nxt[-2] = float(e[in_region].mean()) if in_region.any() else float(nxt[-2])
-            nxt[-1] = float(e.mean()) if len(e) else float(nxt[-1])
-            reward = float(after[b] - before[b]) - p.gt_lambda * protected
-            with torch.no_grad():
-                target = (reward + self.dqn.config.gamma * self.dqn.target(nxt.cpu()[None]).max()).clamp(-10.0, 10.0)
-            # the Q-networks live on the CPU (RegionDQN); .cpu() is differentiable, so the TD loss still
-            # reaches the adapter on a GPU, and is the identity on the CPU
-            td.append(F.smooth_l1_loss(self.dqn.q(state.cpu()[None])[0, ratio], target))  # trains the adapter
-            self._transitions.append((state.detach().cpu().numpy(), ratio, reward, nxt.cpu().numpy()))
+            for region, state, ratio, protected in picks:
+                in_region = kept == region
+                nxt = state.detach().clone()
+                nxt[-2] = float(e[in_region].mean()) if in_region.any() else float(nxt[-2])
+                nxt[-1] = float(e.mean()) if len(e) else float(nxt[-1])
+                reward = float(after[b] - before[b]) - p.gt_lambda * protected
+                with torch.no_grad():
+                    target = self.dqn.target(nxt.cpu()[None]).max()
+                    target = (reward + self.dqn.config.gamma * target).clamp(-10.0, 10.0)
+                # the Q-networks live on the CPU (RegionDQN); .cpu() is differentiable, so the TD loss still
+                # reaches the adapter on a GPU, and is the identity on the CPU
+                td.append(F.smooth_l1_loss(self.dqn.q(state.cpu()[None])[0, ratio], target))  # trains the adapter
+                self._transitions.append((state.detach().cpu().numpy(), ratio, reward, nxt.cpu().numpy()))
         return {"before": l_before, "after": p.alpha * l_after, "entropy": p.eta * l_ent,
                 "adapter": torch.stack(td).mean()}  # fmt: skip
 

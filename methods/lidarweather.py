@@ -38,7 +38,6 @@ from stfbench import pointdrop as P
 from stfbench.config import param
 from stfbench.geometry import group_means
 from stfbench.methods import Method
-from stfbench.taxonomy import THINGS
 
 
 @dataclass(frozen=True)
@@ -54,15 +53,6 @@ class Params:
     gt_ratio: Literal["things", "released"] = param("things", "what gt_ratio counts")
 
 
-def gt_ratio(labels: np.ndarray, kind: str) -> float:
-    """Share of a region's points that the penalty protects (see the module docstring)."""
-    if len(labels) == 0:
-        return 0.0
-    if kind == "released":
-        return float(np.mean(labels != 0))  # label >= 1 in mmdet ids: everything but car, ignore included
-    return float(np.mean(np.isin(labels, THINGS)))
-
-
 class LiDARWeather(Method):
     name = "lidarweather"
     Params = Params
@@ -73,7 +63,8 @@ class LiDARWeather(Method):
         self.total_samples = context.iterations * context.batch_size
         self.samples = 0  # lpd=released: epsilon's clock
         decay = max(1.0, params.eps_decay * self.total_samples)
-        self.dqn = P.RegionDQN(P.DQNConfig(state_dim=4, eps_decay=decay), seed=0) if params.lpd == "learned" else None
+        learned = params.lpd == "learned"
+        self.dqn = P.RegionDQN(P.DQNConfig(state_dim=4, eps_decay=decay), seed=context.seed) if learned else None
         self._transitions: list = []
 
     def augment(self, scan, rng, source):
@@ -89,6 +80,7 @@ class LiDARWeather(Method):
             keep = (
                 rng.random(len(scan)) >= self.params.released_ratio if rng.random() < eps else np.ones(len(scan), bool)
             )
+            self.log("drop_share", 1.0 - keep.mean() if len(keep) else 0.0)
             out.append(scan.subset(keep))
         return out
 
@@ -116,8 +108,9 @@ class LiDARWeather(Method):
             index, states = self._states(scan, ent[lo:hi], float(before[b]))
             region, ratio, _ = self.dqn.act(states, step.rng)
             keep = P.drop_region(index, region, self.dqn.config.ratios[ratio], step.rng)
+            self.log("drop_share", 1.0 - keep.mean() if len(keep) else 0.0)
             dropped.append(scan.subset(keep))
-            chosen.append((states[region], ratio, gt_ratio(scan.labels[index == region], self.params.gt_ratio),
+            chosen.append((states[region], ratio, P.gt_ratio(scan.labels[index == region], self.params.gt_ratio),
                            index[keep] == region))  # fmt: skip
         out_d = step.forward(dropped)
         labels_d = step.labels(dropped)

@@ -35,8 +35,10 @@ class Perturbation(Method):
         p = self.params
         if rng.random() < p.prob:
             scan = A.jitter(scan, rng, p.jitter_sigma, p.jitter_clip)
+        n = len(scan)
         if rng.random() < p.prob:
             scan = A.random_drop(scan, rng, p.keep_min, 1.0)
+        self.log("drop_share", 1.0 - len(scan) / n if n else 0.0)
         if rng.random() < p.prob:
             scan = A.intensity_noise(scan, rng, p.intensity_sigma)
         return scan

@@ -3,7 +3,8 @@ randomisation plus prototype-contrastive embedding aggregation.
 
 Paper: randomise the geometry style of each source scan and aggregate the embeddings of the two views
 so that they are invariant to it. Released code (``shared/reference/datasets.md`` 5): a weak view
-(rotation U(0, 2 pi), scale U(0.95, 1.05)) and a randomized view of the same scan: point drop keeping
+(rotation U(0, 2 pi), scale U(0.95, 1.05): here the engine's base augmentation, which every method gets,
+so the weak view is the training scan itself) and a randomized view of the same scan: point drop keeping
 U(80 %, 100 %) with p = 0.5, up to 2000 uniform noise points in the scan's bounding box on a 1 cm grid
 with intensity N((min + max) / 2, 0.5) and the ignore label with p = 0.5, rotation and scale, x and y
 flips with p = 0.5 each; the released "jitter" of the randomized view acts on the wrong array and has
@@ -43,10 +44,13 @@ class Params:
     rand_jitter: bool = param(False, "jitter the randomized view (released: no)")
 
 
-def randomize(scan: Scan, rng: np.random.Generator, noise_points: int, jitter: bool) -> Scan:
-    """PointDR's randomized view (see the module docstring); noise points are labelled ignore."""
+def randomize(scan: Scan, rng: np.random.Generator, noise_points: int, jitter: bool) -> tuple[Scan, float]:
+    """PointDR's randomized view (see the module docstring; noise points are labelled ignore) and the
+    share of the scan's points that its drop removed."""
+    n_before = len(scan)
     if rng.random() < 0.5:
         scan = A.random_drop(scan, rng, 0.8, 1.0)
+    dropped = 1.0 - len(scan) / n_before if n_before else 0.0
     if rng.random() < 0.5 and len(scan) and noise_points:
         n = int(rng.integers(1, noise_points + 1))
         lo, hi = scan.xyz.min(0), scan.xyz.max(0)
@@ -69,7 +73,7 @@ def randomize(scan: Scan, rng: np.random.Generator, noise_points: int, jitter: b
     scan = replace(scan, points=p)
     if jitter and rng.random() < 0.5:
         scan = A.jitter(scan, rng)
-    return scan
+    return scan, dropped
 
 
 class _Head(nn.Module):
@@ -95,8 +99,12 @@ class PointDR(Method):
 
     def training_step(self, step):
         p = self.params
-        weak = [A.rotate_scale(s, step.rng) for s in step.scans]
-        rand = [randomize(s, step.rng, p.noise_points, p.rand_jitter) for s in step.scans]
+        weak = step.scans  # the released weak view's rotation and scale are the engine's base augmentation
+        rand = []
+        for s in step.scans:
+            view, dropped = randomize(s, step.rng, p.noise_points, p.rand_jitter)
+            rand.append(view)
+            self.log("drop_share", dropped)
         out_w, out_r = step.forward(weak), step.forward(rand)
         y_w, y_r = step.labels(weak), step.labels(rand)
         ce = step.cross_entropy(out_w, y_w)

@@ -49,6 +49,7 @@ def tiny(monkeypatch):
 
 
 SEEN: list[tuple[str, str]] = []
+POINTS: list[tuple[str, np.ndarray]] = []
 
 
 class Recorder(Method):
@@ -58,6 +59,7 @@ class Recorder(Method):
 
     def augment(self, scan, rng, source):
         SEEN.append((self.name, scan.scan_id))
+        POINTS.append((self.name, scan.points.copy()))  # after the engine's base augmentation
         return scan
 
 
@@ -108,9 +110,33 @@ def test_every_method_sees_the_same_scans_in_the_same_order(tmp_path, tiny, test
     first = [i for name, i in SEEN if name == "recorder"]
     assert first == [i for name, i in SEEN if name == "other_recorder"]
     assert len(first) == 6 * 2  # iterations x batch
+    mine = [p for name, p in POINTS if name == "recorder"]
+    theirs = [p for name, p in POINTS if name == "other_recorder"]
+    assert all(np.array_equal(a, b) for a, b in zip(mine, theirs, strict=True))  # one base augmentation
+    POINTS.clear()
     SEEN.clear()
     run(request(tmp_path, methods=["recorder"], preset="tiny", seeds=[4]))
     assert [i for _, i in SEEN] != first  # another seed, another order
+
+
+def test_the_engine_rotates_scales_and_flips_every_training_scan_and_records_it(tmp_path, tiny, test_methods):
+    from stfbench.engine.data import open_source, parse_spec
+
+    POINTS.clear()
+    SEEN.clear()
+    ((job, record, _),) = run(request(tmp_path, methods=["recorder"], preset="tiny", seeds=[0]))
+    source = open_source(parse_spec("synthetic-kitti", "source"), tiny).train
+    by_id = {s.scan_id: s for s in (source[i] for i in range(len(source)))}
+    for (_, scan_id), (_, points) in zip(SEEN, POINTS, strict=True):
+        raw = by_id[scan_id]
+        assert not np.allclose(points[:, :2], raw.xyz[:, :2])  # moved in the plane
+        ratio = np.linalg.norm(points[:, :3], axis=1) / np.linalg.norm(raw.xyz, axis=1)
+        assert 0.95 <= ratio.min() and ratio.max() <= 1.05 and np.ptp(ratio) < 1e-4  # one isotropic scale
+        assert np.allclose(points[:, 2], raw.xyz[:, 2] * ratio[0], atol=1e-4)  # z only scaled
+    on_disk = json.loads(job.record.read_text())["config"]["schedule"]["augmentation"]
+    assert on_disk == {"rotate": True, "scale": [0.95, 1.05], "flip": 0.5}  # what was applied
+    POINTS.clear()
+    SEEN.clear()
 
 
 def test_every_method_starts_from_the_same_backbone_and_deploys_it(tiny):
@@ -433,3 +459,43 @@ def test_duplicate_method_names_fail_loudly(monkeypatch):
     monkeypatch.setattr(stfbench_methods, "METHODS", (*stfbench_methods.METHODS, Recorder, Recorder))
     with pytest.raises(StfbenchError, match="method 'recorder' is registered twice"):
         stfbench.methods._registry()
+
+
+# --- the recipe's levers (issue #12) -----------------------------------------------------------------------
+
+
+def test_onecycle_rises_from_a_25th_to_the_peak_then_falls_to_nearly_zero():
+    p = replace(presets.get_preset("ci"), lr=0.01, warmup=0.3, lr_schedule="onecycle")
+    lrs = [p.learning_rate(i, 100) for i in range(100)]
+    assert lrs[0] == pytest.approx(0.01 / 25) and max(lrs) == pytest.approx(0.01) and lrs.index(max(lrs)) == 30
+    assert all(a <= b for a, b in zip(lrs[:30], lrs[1:31], strict=True)) and lrs[-1] < 0.01 / 1000
+
+
+def test_the_recipe_reaches_every_method_through_the_step(tmp_path, tiny, monkeypatch):
+    from stfbench.backbones import Output
+    from stfbench.engine.train import make_optimizer
+    from stfbench.methods import Step, class_weights
+
+    assert isinstance(make_optimizer(replace(tiny, optimizer="adamw"), [torch.nn.Parameter(torch.ones(1))]),
+                      torch.optim.AdamW)  # fmt: skip
+    g = torch.Generator().manual_seed(1)
+    logits, labels = torch.randn(300, 19, generator=g), torch.randint(0, 19, (300,), generator=g)
+    out = Output(logits, None, torch.ones(300, dtype=torch.bool), torch.tensor([0, 300]))
+    step = Step(None, [], 0, 1, np.random.default_rng(0), torch.device("cpu"), [], "inverse_sqrt")
+    w = class_weights(labels)
+    expected = torch.nn.functional.cross_entropy(logits, labels, weight=w)
+    assert float(step.cross_entropy(out, labels)) == pytest.approx(float(expected))
+    plain = replace(step, class_weighting="none")
+    assert float(plain.cross_entropy(out, labels)) == pytest.approx(
+        float(torch.nn.functional.cross_entropy(logits, labels))
+    )
+
+
+def test_bfloat16_autocast_reruns_bit_identically(tmp_path, monkeypatch):
+    bf16 = replace(TINY, name="tiny-bf16", autocast=True, class_weighting="inverse_sqrt", optimizer="adamw",
+                   lr=0.002, lr_schedule="onecycle")  # fmt: skip
+    monkeypatch.setitem(presets.PRESETS, "tiny-bf16", bf16)
+    _, first = only(run(request(tmp_path / "a", preset="tiny-bf16")))
+    _, second = only(run(request(tmp_path / "b", preset="tiny-bf16")))
+    assert first["confusion"] == second["confusion"] and first["training"]["curve"] == second["training"]["curve"]
+    assert first["config"]["schedule"]["autocast"] is True

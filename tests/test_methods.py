@@ -127,9 +127,10 @@ def test_pointdr_randomized_view_adds_ignored_noise_and_keeps_labels():
     a = identified_scan(rng, 3000, 0, ignore_share=0.0)
     sizes = []
     for k in range(12):
-        out = randomize(a, np.random.default_rng(k), 2000, False)
+        out, dropped = randomize(a, np.random.default_rng(k), 2000, False)
         real = out.raw_labels.astype(np.int64) > 0
         noise = ~real & (out.labels == IGNORE)
+        assert dropped == pytest.approx(1 - (len(out) - noise.sum()) / len(a))  # the share it reports
         assert np.array_equal(out.labels[real], a.labels[out.raw_labels[real].astype(np.int64)])
         r_out = np.linalg.norm(out.xyz[real], axis=1)
         r_in = np.linalg.norm(a.xyz[out.raw_labels[real].astype(np.int64)], axis=1)
@@ -243,7 +244,7 @@ def test_dqn_epsilon_replay_and_soft_target_update():
 
 
 def test_gt_ratio_released_counts_everything_but_car():
-    from stfbench_methods.lidarweather import gt_ratio
+    from stfbench.pointdrop import gt_ratio
 
     labels = np.array([0, 0, 5, 8, IGNORE], np.uint8)  # car, car, person, road, ignore
     assert gt_ratio(labels, "released") == pytest.approx(3 / 5)
@@ -358,3 +359,90 @@ def test_lga_without_drop_only_reweights_and_with_drop_trains_the_adapter(traine
     assert build("lga", drop="false").modules() is None and build("lga", drop="false").dqn is None
     method = build("lga")
     assert sum(p.numel() for p in method.modules().parameters()) > 0 and method.dqn is not None
+
+
+# --- what a drop removes, fidelity fixes (issue #12) -----------------------------------------------------
+
+
+@pytest.mark.parametrize("name", list(methods()))
+def test_a_method_that_drops_points_records_the_share_at_every_step(trained, name):
+    record, _ = trained[name]
+    stats = record["training"]["stats"]
+    if name in ("perturbation", "pointdr", "lidarweather", "lga"):
+        share = stats["drop_share"]
+        assert share["steps"] == len(share["values"]) == TRAIN.iterations
+        assert 0 <= share["min"] <= share["p50"] <= share["max"] <= 1 and share["max"] > 0
+        assert share["mean"] == pytest.approx(np.mean(share["values"]), abs=1e-6)
+    else:
+        assert "drop_share" not in stats  # nothing dropped, nothing claimed
+
+
+@pytest.mark.parametrize(("name", "drops"), [("lidarweather", 1), ("lga", 1), ("lga", 3)])
+def test_the_recorded_drop_share_is_what_the_mask_removed(name, drops, monkeypatch):
+    import torch
+
+    from stfbench import pointdrop
+    from stfbench.backbones import build_backbone
+    from stfbench.methods import Step
+
+    masks = []
+    real = pointdrop.drop_region
+    monkeypatch.setattr(pointdrop, "drop_region", lambda *a: masks.append(real(*a)) or masks[-1])
+    rng = np.random.default_rng(3)
+    scans = [identified_scan(rng, 3000, 0), identified_scan(rng, 2000, 3000)]
+    sets = {"region": "25"} | ({"drops": str(drops)} if drops > 1 else {})  # 25 m cells: a visible share
+    method = build(name, **sets)
+    backbone = build_backbone("rangeunet", width=256, channels=8)
+    method.training_step(Step(backbone, scans, 0, 10, np.random.default_rng(0), torch.device("cpu"), scans))
+    logged = method.pop_logged()
+    assert len(masks) == 2 * drops and len(method._transitions) == 2 * drops
+    kept = [np.logical_and.reduce(masks[k * drops : (k + 1) * drops]) for k in range(2)]  # per scan
+    assert logged["drop_share"] == pytest.approx(np.mean([1 - m.mean() for m in kept]))
+    assert logged["drop_share"] > 0 and method.pop_logged() == {}  # cleared for the next step
+
+
+def test_kappa_scales_l_after_as_eq_5_writes_it():
+    import torch
+    from stfbench_methods.lga import weighted_ce
+
+    from stfbench.backbones import Output
+    from stfbench.methods import class_weights
+
+    g = torch.Generator().manual_seed(0)
+    logits = torch.randn(500, 19, generator=g)
+    labels = torch.randint(0, 19, (500,), generator=g)
+    out = Output(logits, None, torch.ones(500, dtype=torch.bool), torch.tensor([0, 500]))
+    w = class_weights(labels)
+    eq4 = weighted_ce(out, labels, w)
+    for kappa in (0.0, 1.0, 5.0):
+        assert float(weighted_ce(out, labels, w, torch.full((500,), 1.0 + kappa))) == pytest.approx(
+            (1 + kappa) * float(eq4)
+        )
+    by_hand = (w[labels] * torch.nn.functional.cross_entropy(logits, labels, reduction="none")).mean()
+    assert float(eq4) == pytest.approx(float(by_hand))  # (1/N) sum_i w_{y_i} CE_i
+
+
+def test_two_run_seeds_give_two_dqn_initialisations_and_one_seed_one():
+    from stfbench.engine.run import Request, resolve
+    from stfbench.engine.train import build as build_run
+
+    _, _, _, jobs = resolve(Request(methods=["lidarweather"], seeds=[0, 1, 0], preset="ci"))
+    preset = presets.get_preset("ci")
+    weights = []
+    for job in jobs:
+        _, method = build_run(job.config, preset, 8, __import__("torch").device("cpu"))
+        weights.append(method.dqn.q[0].weight.detach().clone())
+    assert not weights[0].equal(weights[1]) and weights[0].equal(weights[2])
+
+
+def test_polarmix_released_paste_adds_the_instances_and_two_rotated_copies():
+    a = identified_scan(np.random.default_rng(1), 2000, 0)
+    b = identified_scan(np.random.default_rng(2), 1500, 2000)
+    things = int(np.isin(b.labels, THINGS).sum())
+    for paste, copies in (("released", 3), ("rotated", 2)):
+        method = build("polarmix", swap_prob="0", paste=paste)
+        out = method.augment(a, np.random.default_rng(0), [b])
+        assert len(out) == len(a) + copies * things, paste
+        pasted = out.raw_labels.astype(np.int64) >= 2000
+        unrotated = np.isin(out.xyz[pasted], b.xyz).all(axis=1).sum()  # copies at angle 0 keep x, y, z
+        assert (unrotated == things) == (paste == "released")

@@ -53,6 +53,27 @@ def rotate_scale(
     return with_points(scan, p)
 
 
+def global_transform(
+    scan: Scan, rng: np.random.Generator, rotate: bool = True, scale=(0.95, 1.05), flip: float = 0.5
+) -> Scan:
+    """Mirror x and y (each with probability ``flip``), rotate about z by U(0, 2 pi) (if ``rotate``) and
+    scale by U(``scale``): the scan-level transform of the reference loaders, which the engine applies to
+    every training scan (:class:`stfbench.engine.presets.BaseAugmentation`). Four draws per scan whatever
+    the options, so a stream stays aligned when an option changes."""
+    angle, k, fx, fy = rng.uniform(0.0, 2 * np.pi), rng.uniform(*scale), rng.random(), rng.random()
+    p = scan.points.copy()
+    if fx < flip:
+        p[:, 0] = -p[:, 0]
+    if fy < flip:
+        p[:, 1] = -p[:, 1]
+    if rotate:
+        c, s = np.cos(angle), np.sin(angle)
+        x, y = p[:, 0].copy(), p[:, 1].copy()
+        p[:, 0], p[:, 1] = c * x - s * y, s * x + c * y
+    p[:, :3] *= k
+    return with_points(scan, p)
+
+
 def concat(*scans: Scan) -> Scan:
     """One scan of the points of ``scans`` (the first scan's tags); absent optional arrays are dropped."""
     from dataclasses import replace
@@ -121,12 +142,16 @@ def angle_selective_jitter(scan: Scan, rng: np.random.Generator, intensity_sigma
 
 def selective_jitter(scan: Scan, rng: np.random.Generator, source, intensity_sigma: float = 1.0) -> Scan:
     """LiDARWeather's SJ as released (``shared/reference/methods.md`` 1.1-1.3): with p = 0.5 nothing, else
-    DSJ (with a random other source scan) or ASJ, 50/50; then rotation U(0, 2 pi) and scale U(0.95, 1.05).
-    ``intensity_sigma`` = 1 is the released value (it saturates most intensities); make it a parameter."""
+    DSJ (with a random other source scan) or ASJ, 50/50. The released pipeline then rotates (U(0, 2 pi))
+    and scales (U(0.95, 1.05)) the scan: that is the engine's base augmentation, which every method gets
+    before its own, so it is not repeated here. (Before SJ instead of after it: a rotation about z keeps
+    DSJ's pitch bands and moves ASJ's sector, whose start is uniform anyway; the scale changes the 1 cm
+    jitter by at most 5 %.) ``intensity_sigma`` = 1 is the released value (it saturates most
+    intensities); make it a parameter."""
     u = rng.random()
     if u < 0.25:
         other = source[int(rng.integers(len(source)))]
         scan = depth_selective_jitter(scan, other, rng, intensity_sigma)
     elif u < 0.5:
         scan = angle_selective_jitter(scan, rng, intensity_sigma)
-    return rotate_scale(scan, rng)
+    return scan

@@ -291,6 +291,26 @@ def _regress(args: argparse.Namespace) -> int:
     return 1 if bad else 0
 
 
+def _recipe_measure(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from .recipe import CANDIDATES, measure
+
+    for name in args.candidates or list(CANDIDATES):
+        print(f"wrote {measure(name, Path(args.out), args.seed, args.every, lambda m: print(m, file=sys.stderr))}")
+    return 0
+
+
+def _recipe_report(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from .recipe import report
+
+    for path in report(Path(args.out), Path(args.markdown), Path(args.figure)):
+        print(f"wrote {path}")
+    return 0
+
+
 def _bench_report(args: argparse.Namespace) -> int:
     from pathlib import Path
 
@@ -464,6 +484,20 @@ def build_parser() -> argparse.ArgumentParser:
                          help="rewrite the records of these methods (none named: every registered method)")  # fmt: skip
     regress.add_argument("--jobs", type=POSITIVE, default=2, help="runs in parallel (default 2)")
     regress.set_defaults(func=_regress)
+
+    recipe = commands.add_parser("recipe", help="measure training recipes: learning curves of source_only")
+    recipe_commands = recipe.add_subparsers(dest="recipe_command", required=True, metavar="SUBCOMMAND")
+    measure = recipe_commands.add_parser("measure", help="train and evaluate candidates (finished ones are kept)")
+    measure.add_argument("candidates", nargs="*", help="candidate names (default: all)")
+    measure.add_argument("--out", default="results/recipe", help="folder of the measurements")
+    measure.add_argument("--seed", type=SEED, default=0)
+    measure.add_argument("--every", type=POSITIVE, default=200, help="evaluate the weights every N iterations")
+    measure.set_defaults(func=_recipe_measure)
+    rep = recipe_commands.add_parser("report", help="results/recipe.md and its figure from the measurements")
+    rep.add_argument("--out", default="results/recipe", help="folder of the measurements")
+    rep.add_argument("--markdown", default="results/recipe.md")
+    rep.add_argument("--figure", default="results/recipe.png")
+    rep.set_defaults(func=_recipe_report)
 
     bench = commands.add_parser("bench-report", help="results/bench.md from pytest-benchmark's JSON, targets beside")
     bench.add_argument("json", nargs="?", default="results/bench.json")

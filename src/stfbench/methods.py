@@ -21,7 +21,7 @@ class to that tuple.
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 from typing import Any, ClassVar
 
 import numpy as np
@@ -49,11 +49,24 @@ class MethodContext:
     batch_size: int
     feature_dim: int
     num_classes: int = NUM_CLASSES
+    seed: int = 0  # for the method's own initialisation (a DQN's weights): derived from the run's seed
+
+
+def class_weights(labels: torch.Tensor) -> torch.Tensor:
+    """``w_c = (n_c + 1)^-1/2`` over the labelled points of ``labels``, normalised to mean 1 over the
+    classes present: the batch-frequency weighting of the range-view literature (RangeNet++, SalsaNext
+    and CENet weight their cross-entropy by class frequency) and of the reproduced paper's eq. 4."""
+    counts = torch.bincount(labels[labels != IGNORE], minlength=NUM_CLASSES).float()
+    w = (counts + 1).rsqrt()
+    present = counts > 0
+    return w / w[present].mean() if present.any() else torch.ones(NUM_CLASSES, device=labels.device)
 
 
 @dataclass
 class Step:
-    """One training iteration, as a method sees it."""
+    """One training iteration, as a method sees it. ``class_weighting`` and ``autocast`` are the preset's
+    recipe (the same for every method): the base loss of :meth:`cross_entropy`, and whether the backbone
+    runs under bfloat16 autocast (its outputs come back in float32)."""
 
     backbone: Backbone
     scans: list[Scan]  # the augmented source batch, labelled
@@ -62,11 +75,19 @@ class Step:
     rng: np.random.Generator  # the method's generator for this iteration
     device: torch.device
     source: Sequence[Scan]  # the labelled training source
+    class_weighting: str = "none"  # "none" or "inverse_sqrt" (class_weights of each batch)
+    autocast: bool = False
 
     def forward(self, scans: Sequence[Scan] | None = None) -> Output:
         """Run the backbone (in training mode) on ``scans`` (default: this step's batch)."""
         scans = self.scans if scans is None else list(scans)
-        return self.backbone(self.backbone.prepare(scans).to(self.device))
+        inputs = self.backbone.prepare(scans).to(self.device)
+        if not self.autocast:
+            return self.backbone(inputs)
+        with torch.autocast(self.device.type, dtype=torch.bfloat16):
+            out = self.backbone(inputs)
+        features = None if out.features is None else out.features.float()
+        return replace(out, logits=out.logits.float(), features=features)
 
     def labels(self, scans: Sequence[Scan] | None = None) -> torch.Tensor:
         """Train ids of every point of ``scans`` (default: the batch), concatenated, on the device."""
@@ -82,13 +103,16 @@ class Step:
     ) -> torch.Tensor:
         """Mean cross-entropy over the points the backbone supervises (``out.train_mask``) that have a label.
 
-        ``weight`` are class weights; ``point_weight`` multiplies each point's loss (then the mean is
-        taken over the weights).
+        ``weight`` are class weights (default: the recipe's, ``class_weighting``: none, or
+        :func:`class_weights` of these labels); ``point_weight`` multiplies each point's loss (then the
+        mean is taken over the weights).
         """
         labels = self.labels() if labels is None else labels
         mask = out.train_mask & (labels != IGNORE)
         if not mask.any():
             return out.logits.sum() * 0.0
+        if weight is None and self.class_weighting == "inverse_sqrt":
+            weight = class_weights(labels[mask])
         loss = F.cross_entropy(out.logits[mask], labels[mask], weight=weight, reduction="none")
         if point_weight is None:
             if weight is None:
@@ -108,6 +132,19 @@ class Method:
     def __init__(self, params: Any, context: MethodContext) -> None:
         self.params = params
         self.context = context
+        self._logged: dict[str, list[float]] = {}
+
+    def log(self, name: str, value: float) -> None:
+        """Record a statistic of the current step (``drop_share``: the share of a scan's points a drop
+        removed), from any hook. Several values in one step are averaged; the record keeps each step's
+        value and their distribution (``training.stats``)."""
+        self._logged.setdefault(name, []).append(float(value))
+
+    def pop_logged(self) -> dict[str, float]:
+        """The step's statistics (mean of each name's values), cleared for the next step; the engine's."""
+        out = {k: float(np.mean(v)) for k, v in self._logged.items()}
+        self._logged = {}
+        return out
 
     # --- hooks ---
     @classmethod

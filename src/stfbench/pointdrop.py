@@ -32,6 +32,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from .geometry import voxel_groups
+from .taxonomy import THINGS
 
 
 def regions(xyz: np.ndarray, size: float) -> tuple[np.ndarray, np.ndarray]:
@@ -112,10 +113,14 @@ class RegionDQN:
             return int(rng.integers(regions)), int(rng.integers(len(self.config.ratios)))
         return None
 
-    def greedy(self, states) -> tuple[int, int]:
-        """The best ``(region, ratio index)`` pair by Q-value."""
+    def greedy(self, states, exclude: set[int] | frozenset[int] = frozenset()) -> tuple[int, int]:
+        """The best ``(region, ratio index)`` pair by Q-value, among the regions not in ``exclude`` (all of
+        them where every region is excluded)."""
         with torch.no_grad():
             q = self.q(torch.as_tensor(states, dtype=torch.float32))
+        if exclude and len(exclude) < len(q):
+            q = q.clone()
+            q[sorted(exclude)] = -torch.inf
         flat = int(torch.argmax(q))
         return flat // q.shape[1], flat % q.shape[1]
 
@@ -160,6 +165,17 @@ class RegionDQN:
         self.optimizer.load_state_dict(state["optimizer"])
         self.memory = deque((tuple(t) for t in state["memory"]), maxlen=self.config.capacity)
         self.samples, self.updates = state["samples"], state["updates"]
+
+
+def gt_ratio(labels: np.ndarray, kind: str) -> float:
+    """Share of a region's points that the drop penalty protects: the thing classes (``things``), or, as
+    the released code computes it (``released``), every label id but 0 (car in mmdet ids), ignore
+    included. Shared by ``lidarweather`` and ``lga``."""
+    if len(labels) == 0:
+        return 0.0
+    if kind == "released":
+        return float(np.mean(labels != 0))
+    return float(np.mean(np.isin(labels, THINGS)))
 
 
 def drop_region(index: np.ndarray, region: int, ratio: float, rng: np.random.Generator) -> np.ndarray:

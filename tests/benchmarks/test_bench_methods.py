@@ -131,10 +131,10 @@ def _cached_geometry(lga_module):
 def _memoised_choice(lga_class):
     real, memo = lga_class._choose, {}
 
-    def choose(self, voxel_region, rest, inputs, rng):
+    def choose(self, voxel_region, rest, inputs, rng, taken, cache):
         key = voxel_region.tobytes()
         if key not in memo:
-            memo[key] = real(self, voxel_region, rest, inputs, rng)
+            memo[key] = real(self, voxel_region, rest, inputs, rng, taken, cache)
         else:
             self.dqn.explore(len(rest), rng)  # the same draw as a real choice
         return memo[key]

@@ -17,9 +17,23 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Literal
 
 from ..errors import StfbenchError
+
+
+@dataclass(frozen=True)
+class BaseAugmentation:
+    """What the engine does to every training scan of every method, before the method's own augmentation:
+    the reference loaders' scan-level transform. mmdetection3d's SemanticKITTI pipeline (RandomFlip3D with
+    a horizontal and a vertical flip ratio of 0.5, GlobalRotScaleTrans over the full turn and 0.95-1.05);
+    SPVNAS/PointDR's and LiDARWeather's loaders rotate and scale the same way without the flips. Each
+    training scan gets its own draws from the run's ``base-augment`` stream (iteration, position in the
+    batch), so every method sees the same transformed scans."""
+
+    rotate: bool = True  # about z, U(0, 2 pi)
+    scale: tuple[float, float] = (0.95, 1.05)  # isotropic, uniform
+    flip: float = 0.5  # probability of mirroring x, and independently y
 
 
 @dataclass(frozen=True)
@@ -32,13 +46,18 @@ class Preset:
     batch_size: int
     iterations: int | None = None  # or:
     epochs: int | None = None  # passes over the source scans
-    lr: float = 0.05
-    momentum: float = 0.9
-    nesterov: bool = True
+    lr: float = 0.05  # the peak learning rate
+    momentum: float = 0.9  # SGD only
+    nesterov: bool = True  # SGD only
     weight_decay: float = 1e-4
-    warmup: float = 0.05  # share of the iterations with a linear warm-up
+    warmup: float = 0.05  # share of the iterations with a linear warm-up (cosine) or the rising phase (onecycle)
+    optimizer: Literal["sgd", "adamw"] = "sgd"  # AdamW: CENet's recipe
+    lr_schedule: Literal["cosine", "onecycle"] = "cosine"
+    class_weighting: Literal["none", "inverse_sqrt"] = "none"  # the base loss of every method (Step)
+    autocast: bool = False  # bfloat16 autocast of the backbone in training (CPUs with AMX-BF16)
     backbone: str = "rangeunet"
     backbone_params: Mapping[str, Any] = field(default_factory=dict)
+    augmentation: BaseAugmentation = BaseAugmentation()
     checkpoint_every: int = 100  # how often a checkpoint is written: not part of the schedule's hash
 
     def total_iterations(self, n_source: int) -> int:
@@ -48,8 +67,16 @@ class Preset:
         return max(1, math.ceil(self.epochs * n_source / self.batch_size))
 
     def learning_rate(self, iteration: int, total: int) -> float:
-        """Linear warm-up over ``warmup * total`` iterations, then cosine decay to zero."""
+        """``cosine``: linear warm-up over ``warmup * total`` iterations, then cosine decay to zero.
+        ``onecycle`` (Smith's one-cycle, as ``torch.optim.lr_scheduler.OneCycleLR`` with cosine annealing):
+        from ``lr / 25`` up to ``lr`` over ``warmup * total`` iterations, then down to ``lr / 25e4``."""
         warm = max(1, int(self.warmup * total))
+        if self.lr_schedule == "onecycle":
+            low, final = self.lr / 25.0, self.lr / 25e4
+            if iteration < warm:
+                return low + (self.lr - low) * 0.5 * (1.0 - math.cos(math.pi * iteration / warm))
+            progress = (iteration - warm) / max(1, total - warm)
+            return final + (self.lr - final) * 0.5 * (1.0 + math.cos(math.pi * progress))
         if iteration < warm:
             return self.lr * (iteration + 1) / warm
         progress = (iteration - warm) / max(1, total - warm)
@@ -73,7 +100,11 @@ class Preset:
         from dataclasses import fields
 
         known = {f.name for f in fields(cls)}
-        return cls(**{"description": "as recorded", **{k: v for k, v in schedule.items() if k in known}})
+        values = {"description": "as recorded", **{k: v for k, v in schedule.items() if k in known}}
+        if isinstance(values.get("augmentation"), Mapping):
+            aug = dict(values["augmentation"])
+            values["augmentation"] = BaseAugmentation(**{**aug, "scale": tuple(aug.get("scale", (0.95, 1.05)))})
+        return cls(**values)
 
 
 PRESETS: Mapping[str, Preset] = {

@@ -157,6 +157,21 @@ def write_record(path: Path, record: dict[str, Any]) -> None:
     write_bytes_atomic(path, (json.dumps(record, indent=1, sort_keys=False) + "\n").encode())
 
 
+def step_statistics(stats: dict[str, list[float]]) -> dict[str, dict[str, Any]]:
+    """Each statistic a method logged (``drop_share``...): its value at every step (6 significant digits)
+    and their distribution over the steps: mean, sample sd, min, 10/50/90th percentiles, max."""
+    out = {}
+    for name, values in stats.items():
+        v = np.asarray(values, np.float64)
+        p10, p50, p90 = (float(x) for x in np.percentile(v, [10, 50, 90]))
+        out[name] = {
+            "steps": len(v), "mean": float(v.mean()), "sd": float(v.std(ddof=1)) if len(v) > 1 else 0.0,
+            "min": float(v.min()), "p10": p10, "p50": p50, "p90": p90, "max": float(v.max()),
+            "values": [float(f"{x:.6g}") for x in values],
+        }  # fmt: skip
+    return out
+
+
 def metrics(confusion: WeatherConfusion) -> dict[str, Any]:
     return {p: {tag: r.as_dict() for tag, r in confusion.scores(p).items()} for p in PROTOCOLS}
 

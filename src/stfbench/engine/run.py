@@ -34,6 +34,7 @@ from .records import (
     load_record,
     metrics,
     record_path,
+    step_statistics,
     write_record,
 )  # fmt: skip
 from .stop import Interrupted, init_worker, requested, sigint_blocked
@@ -166,7 +167,12 @@ def _execute(job: Job, request: Request, world: World, progress) -> dict[str, An
         "confusion": result.confusion.to_dict(),
         "per_scan": result.per_scan,
         "source_val": source_val,
-        "training": {"iterations": trained.iterations, "resumed_at": trained.resumed_at, "curve": trained.curve},
+        "training": {
+            "iterations": trained.iterations,
+            "resumed_at": trained.resumed_at,
+            "curve": trained.curve,
+            "stats": step_statistics(trained.stats),
+        },  # fmt: skip
         "timing": {
             "data_s": round(data_s, 3),
             "train_s": round(trained.seconds, 3),

@@ -1,8 +1,10 @@
 """Training: one seeded, resumable loop, the same for every method.
 
-Iteration ``t`` uses source scans ``order[t * B : (t + 1) * B]`` (``Streams.order``), a per-iteration
-augmentation generator, a per-iteration method generator and a per-iteration torch seed (dropout),
-so a run resumed from its checkpoint at ``t`` continues exactly as an uninterrupted one. The learning
+Iteration ``t`` uses source scans ``order[t * B : (t + 1) * B]`` (``Streams.order``), each transformed by
+the preset's base augmentation with its own generator (iteration, position in the batch: the same for
+every method and every data-parallel split), a per-iteration generator for the method's augmentation,
+one for its training step and a per-iteration torch seed (dropout), so a run resumed from its
+checkpoint at ``t`` continues exactly as an uninterrupted one. The learning
 rate is set each iteration from the preset (warm-up, cosine). A non-finite loss stops the run, names
 the step and keeps the last good checkpoint; Ctrl-C finishes the current iteration, writes a
 checkpoint and stops.
@@ -18,6 +20,7 @@ from typing import Any
 
 import torch
 
+from .. import augment as A
 from ..backbones import Backbone, build_backbone
 from ..errors import StfbenchError
 from ..formats import write_bytes_atomic
@@ -40,6 +43,8 @@ class Trained:
     seconds: float = 0.0
     resumed_at: int = 0
     iterations: int = 0
+    stats: dict[str, list[float]] = field(default_factory=dict)  # per-step values of what the method logged
+    kept: list[tuple[int, float, dict[str, torch.Tensor]]] = field(default_factory=list)  # (iteration, s, weights)
 
 
 def configure_torch(threads: int, device: str) -> None:
@@ -56,11 +61,21 @@ def build(config: dict[str, Any], preset: Preset, n_source: int, device: torch.d
     backbone = build_backbone(config["backbone"], **config["backbone_params"]).to(device)
     total = preset.total_iterations(n_source)
     torch.manual_seed(streams.torch_seed("method-init"))
-    method = cls(params, MethodContext(total, preset.batch_size, backbone.feature_dim))
+    context = MethodContext(total, preset.batch_size, backbone.feature_dim, seed=streams.torch_seed("method-own"))
+    method = cls(params, context)
     modules = method.modules()
     if modules is not None:
         modules.to(device)
     return backbone, method
+
+
+def make_optimizer(preset: Preset, params: list[torch.nn.Parameter]) -> torch.optim.Optimizer:
+    """The preset's optimizer over ``params`` (its learning rate is set every iteration)."""
+    if preset.optimizer == "adamw":
+        return torch.optim.AdamW(params, lr=preset.lr, weight_decay=preset.weight_decay)
+    return torch.optim.SGD(
+        params, lr=preset.lr, momentum=preset.momentum, nesterov=preset.nesterov, weight_decay=preset.weight_decay
+    )
 
 
 def _save(path: Path, payload: dict[str, Any]) -> None:
@@ -119,7 +134,11 @@ def train(
     world: World = SOLO,
     progress: Callable[[int, int, float], None] | None = None,
     resume: bool = True,
+    keep_every: int = 0,
 ) -> Trained:
+    """Train one run (module docstring). ``keep_every`` > 0 also keeps a copy of the backbone's weights
+    every that many iterations, with the training seconds spent so far (``Trained.kept``: learning
+    curves, evaluated after training; :mod:`stfbench.recipe`)."""
     streams = Streams(config["seed"])
     total = preset.total_iterations(len(source))
     if preset.batch_size % world.size:
@@ -127,10 +146,8 @@ def train(
     backbone, method = build(config, preset, len(source), device)
     modules = method.modules()
     params = list(backbone.parameters()) + (list(modules.parameters()) if modules is not None else [])
-    optimizer = torch.optim.SGD(
-        params, lr=preset.lr, momentum=preset.momentum, nesterov=preset.nesterov, weight_decay=preset.weight_decay
-    )
-    start, curve = 0, []
+    optimizer = make_optimizer(preset, params)
+    start, curve, stats = 0, [], {}
     if resume and checkpoint.is_file():
         state = load_checkpoint(checkpoint)
         if state.get("config_hash") == config_hash:
@@ -139,7 +156,7 @@ def train(
                 modules.load_state_dict(state["modules"])
             optimizer.load_state_dict(state["optimizer"])
             method.load_state(state["method_state"])
-            start, curve = state["iteration"], state["curve"]
+            start, curve, stats = state["iteration"], state["curve"], state.get("stats", {})
     order = streams.order(len(source), total * preset.batch_size)
 
     def snapshot(iteration: int) -> dict[str, Any]:
@@ -147,7 +164,7 @@ def train(
             "format": CHECKPOINT_FORMAT, "config_hash": config_hash, "config": config, "iteration": iteration,
             "backbone_name": config["backbone"], "backbone_params": config["backbone_params"],
             "backbone": backbone.state_dict(), "modules": None if modules is None else modules.state_dict(),
-            "optimizer": optimizer.state_dict(), "method_state": method.state(), "curve": curve,
+            "optimizer": optimizer.state_dict(), "method_state": method.state(), "curve": curve, "stats": stats,
         }  # fmt: skip
 
     t0 = time.perf_counter()
@@ -155,17 +172,22 @@ def train(
     count = 0
     chunk = max(1, total // 50)
     last_saved = start
+    kept: list[tuple[int, float, dict[str, torch.Tensor]]] = []
     with catching():
         backbone.train()
         if modules is not None:
             modules.train()
         for it in range(start, total):
             batch = [int(i) for i in order[it * preset.batch_size : (it + 1) * preset.batch_size]]
-            scans = [source[i] for i in world.shard(batch)]
+            mine = world.shard(list(range(len(batch))))  # positions in the global batch
+            base = preset.augmentation  # the same for every method: its own stream per scan
+            scans = [A.global_transform(source[batch[k]], streams.generator("base-augment", it, k), base.rotate,
+                                        base.scale, base.flip) for k in mine]  # fmt: skip
             aug_rng = streams.generator("augment", it)
             scans = [method.augment(s, aug_rng, source) for s in scans]
             torch.manual_seed(streams.torch_seed("step", it))
-            step = Step(backbone, scans, it, total, streams.generator("method", it), device, source)
+            step = Step(backbone, scans, it, total, streams.generator("method", it), device, source,
+                        preset.class_weighting, preset.autocast)  # fmt: skip
             for g in optimizer.param_groups:
                 g["lr"] = preset.learning_rate(it, total)
             losses = method.training_step(step)
@@ -183,6 +205,8 @@ def train(
             world.average_gradients(params)
             optimizer.step()
             method.after_step(step, losses)
+            for k, v in method.pop_logged().items():
+                stats.setdefault(k, []).append(v)
             for k, v in losses.items():
                 sums[k] = sums.get(k, 0.0) + float(v.detach())
             sums["loss"] = sums.get("loss", 0.0) + float(loss.detach())
@@ -193,6 +217,8 @@ def train(
             done = it + 1
             if progress:
                 progress(done, total, float(loss.detach()))
+            if keep_every and done % keep_every == 0:
+                kept.append((done, time.perf_counter() - t0, {k: v.clone() for k, v in backbone.state_dict().items()}))
             stopping = requested()
             if world.main and (done % preset.checkpoint_every == 0 or done == total or stopping):
                 _save(checkpoint, snapshot(done))
@@ -200,4 +226,4 @@ def train(
             if stopping:
                 raise Interrupted(f"interrupted after step {done} of {total}; the checkpoint {checkpoint} is kept: "
                                   "run the same command again to resume")  # fmt: skip
-    return Trained(backbone, method, curve, time.perf_counter() - t0, start, total)
+    return Trained(backbone, method, curve, time.perf_counter() - t0, start, total, stats, kept)

@@ -1,0 +1,60 @@
+"""The recipe measurement: learning curves of source_only, evaluated after training, and the report."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from stfbench import recipe
+from stfbench.engine import presets
+from stfbench.errors import StfbenchError
+
+
+@pytest.fixture
+def tiny_base(monkeypatch, tmp_path):
+    monkeypatch.setenv("STFBENCH_CACHE", str(tmp_path / "cache"))
+    tiny = presets.Preset("recipe", "unit tests", 4, 4, 2, batch_size=2, iterations=4, checkpoint_every=10**9,
+                          backbone_params={"width": 256, "channels": 4})  # fmt: skip
+    monkeypatch.setattr(recipe, "_base", lambda: tiny)
+    return tiny
+
+
+def test_a_candidate_is_measured_at_every_kept_point_and_not_rerun(tiny_base, tmp_path):
+    path = recipe.measure("sgd-weighted", tmp_path / "out", every=2)
+    result = json.loads(path.read_text())
+    assert [p["iteration"] for p in result["points"]] == [2, 4]
+    assert result["points"][0]["train_s"] < result["points"][1]["train_s"]
+    assert len(result["points"][1]["in_domain"]["iou"]) == 19 and result["source_val_scans"] == 2
+    assert result["config"]["schedule"]["class_weighting"] == "inverse_sqrt"
+    assert set(result["points"][1]["target"]["weather"]) <= {"dense_fog", "light_fog", "rain", "snow"}
+    mtime = path.stat().st_mtime_ns
+    assert recipe.measure("sgd-weighted", tmp_path / "out", every=2) == path and path.stat().st_mtime_ns == mtime
+    md, png = recipe.report(tmp_path / "out", tmp_path / "recipe.md", tmp_path / "recipe.png")
+    text = md.read_text()
+    assert "sgd-weighted" in text and "meets #12" in text and png.stat().st_size > 1000
+
+
+def test_the_criteria_are_issue_12s_in_domain_floors():
+    point = {"train_s": 500.0, "in_domain": {"miou": 41.0, "iou": [2.0] * 19}}
+    assert recipe.verdict(point) == {"above0": 19, "above1": 19, "meets": True}
+    assert not recipe.verdict({**point, "train_s": 601.0})["meets"]
+    assert not recipe.verdict({**point, "in_domain": {"miou": 41.0, "iou": [2.0] * 18 + [0.0]}})["meets"]
+    assert not recipe.verdict({**point, "in_domain": {"miou": 39.9, "iou": [2.0] * 19}})["meets"]
+    assert recipe.verdict({**point, "in_domain": {"miou": 41.0, "iou": [2.0] * 16 + [0.5] * 3}})["meets"] is True
+
+
+def test_unknown_candidates_and_empty_folders_are_clear_errors(tmp_path):
+    with pytest.raises(StfbenchError, match="unknown recipe candidate 'fast'; valid: sgd-ce"):
+        recipe.candidate_preset("fast")
+    with pytest.raises(StfbenchError, match="no recipe measurements"):
+        recipe.load(tmp_path)
+
+
+def test_every_candidate_is_the_cpu_study_with_its_own_schedule():
+    schedules = set()
+    for name in recipe.CANDIDATES:
+        p = recipe.candidate_preset(name)
+        assert p.source_scans == presets.get_preset("cpu").source_scans and p.iterations == 2000
+        schedules.add(json.dumps({**p.schedule(), "name": None}, sort_keys=True))
+    assert len(schedules) == len(recipe.CANDIDATES)  # no two candidates measure the same thing
