@@ -58,3 +58,15 @@ def test_every_candidate_is_the_cpu_study_with_its_own_schedule():
         assert p.source_scans == presets.get_preset("cpu").source_scans and p.iterations == 2000
         schedules.add(json.dumps({**p.schedule(), "name": None}, sort_keys=True))
     assert len(schedules) == len(recipe.CANDIDATES)  # no two candidates measure the same thing
+
+
+def test_the_committed_recipe_report_regenerates_from_the_committed_measurements(tmp_path):
+    from pathlib import Path
+
+    repo = Path(__file__).resolve().parents[1]
+    md, _ = recipe.report(repo / "results" / "recipe", tmp_path / "recipe.md", tmp_path / "recipe.png")
+    assert md.read_text() == (repo / "results" / "recipe.md").read_text()
+    readme = (repo / "README.md").read_text()
+    quoted = readme[readme.index("**The recipe, measured") :].split("\n\n")[0]
+    for number in __import__("re").findall(r"\d+\.\d %", quoted):  # every in-domain figure the README quotes
+        assert number.split()[0] in md.read_text(), number

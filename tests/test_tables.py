@@ -218,6 +218,20 @@ def test_rows_not_run_yet_are_listed_not_invented(tmp_path):
     assert "Not run yet: Dropout" in render([table], "markdown")
 
 
+def test_records_of_different_environments_are_stated_under_the_table(tmp_path):
+    runs = tmp_path / "runs"
+    for s in range(3):
+        rec = record("source_only", s, [cm(20, 10)] * 4)
+        rec["environment"] = {**rec["environment"], "threads": 2 if s == 2 else 1, "git_commit": f"{s % 2}" * 40}
+        write(runs, rec)
+    (table,) = build("compare", runs, reps=20)
+    (note,) = table.notes
+    assert "git_commit 0000000 (2 runs), 1111111 (1 runs)" in note and "threads 1 (2 runs), 2 (1 runs)" in note
+    assert "stfbench" not in note  # the same everywhere: not mentioned
+    for fmt in ("markdown", "latex", "json"):
+        assert "Records made in different environments" in render([table], fmt)
+
+
 def test_table_cli_errors_name_the_folder(tmp_path, capsys):
     assert main(["table", "compare", "--runs", str(tmp_path / "none")]) == 2
     err = capsys.readouterr().err

@@ -170,19 +170,24 @@ def report(out: Path, markdown: Path, figure: Path) -> tuple[Path, Path]:
 
     from .formats import write_bytes_atomic
 
-    results = load(out)
+    order = {name: k for k, name in enumerate(CANDIDATES)}
+    results = sorted(load(out), key=lambda r: (order.get(r["candidate"], len(order)), r["candidate"]))
     rows = []
     for r in results:
         last = r["points"][-1]
         v = verdict(last)
+        within = [p for p in r["points"] if p["train_s"] <= TIME_CEILING_S]
+        best = f"{within[-1]['in_domain']['miou']:.1f} ({within[-1]['iteration']})" if within else "-"
         zero = [SHORT_NAMES[c] for c, x in enumerate(last["in_domain"]["iou"]) if x <= 0]
         weather = last["target"]["weather"]
         rows.append([r["candidate"], r["note"], last["iteration"], f"{last['train_s']:.0f}",
-                     f"{last['in_domain']['miou']:.1f}", v["above0"], v["above1"], f"{last['target']['miou']:.1f}",
+                     f"{last['in_domain']['miou']:.1f}", best, v["above0"], v["above1"],
+                     f"{last['target']['miou']:.1f}",
                      *(f"{weather.get(w, float('nan')):.1f}" for w in ("dense_fog", "light_fog", "rain", "snow")),
                      "yes" if v["meets"] else "no", ", ".join(zero) or "-"])  # fmt: skip
-    head = ["candidate", "what", "iterations", "train s", "in-domain mIoU", "classes > 0", "classes > 1 %",
-            "target mIoU", "dense fog", "light fog", "rain", "snow", "meets #12", "in-domain classes at 0"]  # fmt: skip
+    head = ["candidate", "what", "iterations", "train s", "in-domain mIoU",
+            f"in-domain within {TIME_CEILING_S:.0f} s (iteration)", "classes > 0", "classes > 1 %", "target mIoU",
+            "dense fog", "light fog", "rain", "snow", "meets #12", "in-domain classes at 0"]  # fmt: skip
     r0 = results[0]
     text = "\n".join([
         "# The CPU study's training recipe, by measurement",
