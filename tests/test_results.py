@@ -97,3 +97,11 @@ def test_the_readme_names_every_target_the_committed_bench_report_misses():
             assert f"{absolute.group(1)} ms against {float(absolute.group(2)):g} ms" in section, line
         else:
             assert "**not met**" in section, line
+
+
+def test_the_drop_shares_the_readme_quotes_are_the_committed_regression_records():
+    readme = (REPO / "README.md").read_text()
+    for method in ("perturbation", "pointdr", "lidarweather", "lga"):
+        path = REPO / "results" / "regress" / "synthetic-kitti-to-synthetic-stf" / "ci" / method / "seed0.json"
+        share = json.loads(path.read_text())["training"]["stats"]["drop_share"]
+        assert f"`{method}` {100 * share['mean']:.3g} % (max {100 * share['max']:.3g} %)" in readme, method
