@@ -39,7 +39,7 @@ Paper (Algorithm 1, eqs 1-7), with the decisions where it is silent:
   with ``drop=false`` there is no DQN and no region drop; the second term is the
   ``(1 + kappa s_i)``-weighted loss of the SJ branch itself, so C and L still act through ``s_i``.
   ``drops`` (not in the paper; default 1, the paper's one region): the DQN picks that many regions per
-  scan (its greedy picks are distinct regions), each pick one transition, the scan's loss change their
+  scan (distinct regions, explored or greedy), each pick one transition, the scan's loss change their
   shared reward; epsilon's decay counts every pick. One 1 m region is well under 1 % of a scan (the
   records' ``training.stats.drop_share`` says how much), so ``drops`` with larger ``region`` cells is
   the "drop that can matter" variant beside the paper's setting.
@@ -203,7 +203,7 @@ class LGA(Method):
         """Epsilon-greedy ``(region, ratio)``, a greedy choice among the regions not ``taken`` yet; every
         region's cues (``F_k`` = mean ``g``, no gradient) are computed only for a greedy choice, the one
         that reads them, and once per scan (``cache``)."""
-        explored = self.dqn.explore(len(rest), rng)
+        explored = self.dqn.explore(len(rest), rng, exclude=taken)
         if explored is not None:
             return explored
         if "states" not in cache:

@@ -328,15 +328,15 @@ CASES = [
 @pytest.mark.parametrize("case", CASES, ids=[c.name for c in CASES])
 def test_bad_input_gets_one_clear_message(case: Case, world: World, tmp_path, monkeypatch, capsys):
     world.tmp = tmp_path
-    argv = case.argv(world, monkeypatch)
     try:
-        code = main(argv)
+        code = main(case.argv(world, monkeypatch))
     except SystemExit as exit_:  # argparse refuses before any command runs
         code = exit_.code
+    finally:
+        if world.held is not None:  # the lock a case took, released whatever happened
+            world.held.__exit__(None, None, None)
+            world.held = None
     out, err = capsys.readouterr()
-    if world.held is not None:
-        world.held.__exit__(None, None, None)
-        world.held = None
     assert code == case.code, err
     assert "Traceback" not in out + err
     said = err if code == 2 else out + err  # `data check` reports its problems on stdout (exit 1)

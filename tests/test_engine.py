@@ -49,7 +49,7 @@ def tiny(monkeypatch):
 
 
 SEEN: list[tuple[str, str]] = []
-POINTS: list[tuple[str, np.ndarray]] = []
+POINTS: list[tuple[str, str, np.ndarray]] = []
 
 
 class Recorder(Method):
@@ -59,8 +59,15 @@ class Recorder(Method):
 
     def augment(self, scan, rng, source):
         SEEN.append((self.name, scan.scan_id))
-        POINTS.append((self.name, scan.points.copy()))  # after the engine's base augmentation
         return scan
+
+    def training_step(self, step):
+        POINTS.extend((self.name, s.scan_id, s.points.copy()) for s in step.scans)  # after the base augmentation
+        return super().training_step(step)
+
+
+class Twin(Recorder):
+    name = "twin_recorder"
 
 
 class Other(Recorder):
@@ -83,7 +90,7 @@ class Diverges(Method):
 @pytest.fixture
 def test_methods(monkeypatch):
     registry = dict(methods())
-    for cls in (Recorder, Other, Diverges):
+    for cls in (Recorder, Twin, Other, Diverges):
         registry[cls.name] = cls
     monkeypatch.setattr(stfbench.methods, "_METHODS", registry)
     SEEN.clear()
@@ -110,29 +117,33 @@ def test_every_method_sees_the_same_scans_in_the_same_order(tmp_path, tiny, test
     first = [i for name, i in SEEN if name == "recorder"]
     assert first == [i for name, i in SEEN if name == "other_recorder"]
     assert len(first) == 6 * 2  # iterations x batch
-    mine = [p for name, p in POINTS if name == "recorder"]
-    theirs = [p for name, p in POINTS if name == "other_recorder"]
-    assert all(np.array_equal(a, b) for a, b in zip(mine, theirs, strict=True))  # one base augmentation
     POINTS.clear()
     SEEN.clear()
     run(request(tmp_path, methods=["recorder"], preset="tiny", seeds=[4]))
     assert [i for _, i in SEEN] != first  # another seed, another order
 
 
-def test_the_engine_rotates_scales_and_flips_every_training_scan_and_records_it(tmp_path, tiny, test_methods):
+def test_the_engine_rotates_scales_and_flips_every_training_scan_alike_for_every_method(tmp_path, tiny, test_methods):
     from stfbench.engine.data import open_source, parse_spec
 
     POINTS.clear()
-    SEEN.clear()
-    ((job, record, _),) = run(request(tmp_path, methods=["recorder"], preset="tiny", seeds=[0]))
+    results = run(request(tmp_path, methods=["recorder", "twin_recorder"], preset="tiny", seeds=[0]))
+    mine = [p for name, _, p in POINTS if name == "recorder"]
+    theirs = [p for name, _, p in POINTS if name == "twin_recorder"]
+    assert len(mine) == 12 and all(np.array_equal(a, b) for a, b in zip(mine, theirs, strict=True))  # one draw
     source = open_source(parse_spec("synthetic-kitti", "source"), tiny).train
     by_id = {s.scan_id: s for s in (source[i] for i in range(len(source)))}
-    for (_, scan_id), (_, points) in zip(SEEN, POINTS, strict=True):
-        raw = by_id[scan_id]
-        assert not np.allclose(points[:, :2], raw.xyz[:, :2])  # moved in the plane
-        ratio = np.linalg.norm(points[:, :3], axis=1) / np.linalg.norm(raw.xyz, axis=1)
+    determinants = []
+    for _, scan_id, points in POINTS:
+        raw = by_id[scan_id].xyz
+        ratio = np.linalg.norm(points[:, :3], axis=1) / np.linalg.norm(raw, axis=1)
         assert 0.95 <= ratio.min() and ratio.max() <= 1.05 and np.ptp(ratio) < 1e-4  # one isotropic scale
-        assert np.allclose(points[:, 2], raw.xyz[:, 2] * ratio[0], atol=1e-4)  # z only scaled
+        assert np.allclose(points[:, 2], raw[:, 2] * ratio[0], atol=1e-4)  # z only scaled
+        m, *_ = np.linalg.lstsq(raw[:, :2], points[:, :2], rcond=None)  # the 2 x 2 map of the plane
+        assert np.allclose(m @ m.T, ratio[0] ** 2 * np.eye(2), atol=1e-4)  # a rotation or a mirror, scaled
+        determinants.append(np.sign(np.linalg.det(m)))
+    assert {-1.0, 1.0} <= set(determinants)  # some scans mirrored (one flip), some not
+    job = results[0][0]
     on_disk = json.loads(job.record.read_text())["config"]["schedule"]["augmentation"]
     assert on_disk == {"rotate": True, "scale": [0.95, 1.05], "flip": 0.5}  # what was applied
     POINTS.clear()
@@ -499,3 +510,23 @@ def test_bfloat16_autocast_reruns_bit_identically(tmp_path, monkeypatch):
     _, second = only(run(request(tmp_path / "b", preset="tiny-bf16")))
     assert first["confusion"] == second["confusion"] and first["training"]["curve"] == second["training"]["curve"]
     assert first["config"]["schedule"]["autocast"] is True
+    for change in ({"autocast": False}, {"class_weighting": "none"}):  # the engine hands both to the step
+        monkeypatch.setitem(presets.PRESETS, "tiny-bf16", replace(bf16, **change))
+        _, other = only(run(request(tmp_path / str(change), preset="tiny-bf16")))
+        assert other["training"]["curve"] != first["training"]["curve"], change
+
+
+def test_a_resume_in_the_middle_of_a_curve_chunk_gives_the_same_curve(tmp_path, monkeypatch):
+    long = replace(TINY, name="tiny-long", iterations=100, checkpoint_every=1000)  # curve chunks of 2 steps
+    monkeypatch.setitem(presets.PRESETS, "tiny-long", long)
+    _, whole = only(run(request(tmp_path / "a", preset="tiny-long")))
+
+    def progress(label, done, total):
+        if label.startswith("train") and done == 25:
+            signal.raise_signal(signal.SIGINT)
+
+    with pytest.raises(StfbenchError, match="interrupted after step 25"):
+        run(request(tmp_path / "b", preset="tiny-long"), progress=progress)
+    _, resumed = only(run(request(tmp_path / "b", preset="tiny-long")))
+    assert resumed["training"]["resumed_at"] == 25 and resumed["training"]["curve"] == whole["training"]["curve"]
+    assert resumed["confusion"] == whole["confusion"]

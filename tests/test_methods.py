@@ -385,9 +385,15 @@ def test_the_recorded_drop_share_is_what_the_mask_removed(name, drops, monkeypat
     from stfbench.backbones import build_backbone
     from stfbench.methods import Step
 
-    masks = []
+    masks, regions = [], []
     real = pointdrop.drop_region
-    monkeypatch.setattr(pointdrop, "drop_region", lambda *a: masks.append(real(*a)) or masks[-1])
+
+    def drop_region(index, region, ratio, rng):
+        regions.append(region)
+        masks.append(real(index, region, ratio, rng))
+        return masks[-1]
+
+    monkeypatch.setattr(pointdrop, "drop_region", drop_region)
     rng = np.random.default_rng(3)
     scans = [identified_scan(rng, 3000, 0), identified_scan(rng, 2000, 3000)]
     sets = {"region": "25"} | ({"drops": str(drops)} if drops > 1 else {})  # 25 m cells: a visible share
@@ -397,6 +403,7 @@ def test_the_recorded_drop_share_is_what_the_mask_removed(name, drops, monkeypat
     logged = method.pop_logged()
     assert len(masks) == 2 * drops and len(method._transitions) == 2 * drops
     kept = [np.logical_and.reduce(masks[k * drops : (k + 1) * drops]) for k in range(2)]  # per scan
+    assert all(len(set(regions[k * drops : (k + 1) * drops])) == drops for k in range(2))  # distinct regions
     assert logged["drop_share"] == pytest.approx(np.mean([1 - m.mean() for m in kept]))
     assert logged["drop_share"] > 0 and method.pop_logged() == {}  # cleared for the next step
 

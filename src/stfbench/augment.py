@@ -57,8 +57,8 @@ def global_transform(
     scan: Scan, rng: np.random.Generator, rotate: bool = True, scale=(0.95, 1.05), flip: float = 0.5
 ) -> Scan:
     """Mirror x and y (each with probability ``flip``), rotate about z by U(0, 2 pi) (if ``rotate``) and
-    scale by U(``scale``): the scan-level transform of the reference loaders, which the engine applies to
-    every training scan (:class:`stfbench.engine.presets.BaseAugmentation`). Four draws per scan whatever
+    scale by U(``scale``): the scan-level transform of the reference loaders, which the engine applies
+    to every training scan after the method's augmentation (``presets.BaseAugmentation``). Four draws per scan whatever
     the options, so a stream stays aligned when an option changes."""
     angle, k, fx, fy = rng.uniform(0.0, 2 * np.pi), rng.uniform(*scale), rng.random(), rng.random()
     p = scan.points.copy()
@@ -143,11 +143,9 @@ def angle_selective_jitter(scan: Scan, rng: np.random.Generator, intensity_sigma
 def selective_jitter(scan: Scan, rng: np.random.Generator, source, intensity_sigma: float = 1.0) -> Scan:
     """LiDARWeather's SJ as released (``shared/reference/methods.md`` 1.1-1.3): with p = 0.5 nothing, else
     DSJ (with a random other source scan) or ASJ, 50/50. The released pipeline then rotates (U(0, 2 pi))
-    and scales (U(0.95, 1.05)) the scan: that is the engine's base augmentation, which every method gets
-    before its own, so it is not repeated here. (Before SJ instead of after it: a rotation about z keeps
-    DSJ's pitch bands and moves ASJ's sector, whose start is uniform anyway; the scale changes the 1 cm
-    jitter by at most 5 %.) ``intensity_sigma`` = 1 is the released value (it saturates most
-    intensities); make it a parameter."""
+    and scales (U(0.95, 1.05)) the scan: that is the engine's base augmentation, which every method's
+    scans get after the method's own augmentation, so it is not repeated here. ``intensity_sigma`` = 1
+    is the released value (it saturates most intensities); make it a parameter."""
     u = rng.random()
     if u < 0.25:
         other = source[int(rng.integers(len(source)))]

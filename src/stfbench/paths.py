@@ -29,9 +29,13 @@ def _temporary(name: str) -> Path:
     return Path(tempfile.gettempdir()) / f"stfbench-{uid}" / name
 
 
+def _user_cache() -> Path:
+    return Path(os.environ.get("XDG_CACHE_HOME") or Path("~/.cache").expanduser())
+
+
 def cache_home() -> Path:
     """``$XDG_CACHE_HOME`` or ``~/.cache`` if stfbench can write there, else a per-user temporary folder."""
-    home = Path(os.environ.get("XDG_CACHE_HOME") or Path("~/.cache").expanduser())
+    home = _user_cache()
     return home if _writable(home) else _temporary("cache")
 
 
@@ -50,6 +54,6 @@ def numba_cache_dir(package: Path) -> str | None:
         return None
     if _writable(package / "__pycache__"):
         return None
-    if _writable(Path(os.environ.get("XDG_CACHE_HOME") or Path("~/.cache").expanduser()) / "numba"):
+    if _writable(_user_cache() / "numba"):
         return None
     return str(_temporary("numba"))

@@ -103,14 +103,19 @@ class RegionDQN:
         explored = self.explore(len(states), rng)
         return (*explored, True) if explored is not None else (*self.greedy(states), False)
 
-    def explore(self, regions: int, rng: np.random.Generator) -> tuple[int, int] | None:
-        """The epsilon draw of one sample: a random ``(region, ratio index)``, or ``None`` where the action
-        is to be greedy. Split from :meth:`greedy` so that a caller whose states are costly (``lga``'s
-        cues) computes them only when they are used; the random stream is the same either way."""
+    def explore(
+        self, regions: int, rng: np.random.Generator, exclude: set[int] | frozenset[int] = frozenset()
+    ) -> tuple[int, int] | None:
+        """The epsilon draw of one sample: a random ``(region, ratio index)`` among the regions not in
+        ``exclude`` (all of them where every region is), or ``None`` where the action is to be greedy.
+        Split from :meth:`greedy` so that a caller whose states are costly (``lga``'s cues) computes them
+        only when they are used; the random stream is the same either way."""
         eps = self.epsilon()
         self.samples += 1
         if rng.random() < eps:
-            return int(rng.integers(regions)), int(rng.integers(len(self.config.ratios)))
+            free = [r for r in range(regions) if r not in exclude] if exclude and len(exclude) < regions else None
+            region = int(rng.integers(regions)) if free is None else free[int(rng.integers(len(free)))]
+            return region, int(rng.integers(len(self.config.ratios)))
         return None
 
     def greedy(self, states, exclude: set[int] | frozenset[int] = frozenset()) -> tuple[int, int]:

@@ -17,6 +17,7 @@ recipe: choosing a schedule by target mIoU would be model selection on the targe
 from __future__ import annotations
 
 import json
+import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
@@ -103,16 +104,15 @@ def measure(
         "source": "synthetic-kitti", "target": "synthetic-stf", "threads": 1, "device": "cpu",
         "data": {"source": source.train.fingerprint() + source.val.fingerprint(), "target": target_fp},
     }  # fmt: skip
-    scratch = Path(out) / f".{name}-seed{seed}.pt"
     t0 = time.perf_counter()
 
     def step_progress(done: int, total: int, loss: float) -> None:
         if progress and (done % 100 == 0 or done == total):
             progress(f"{name}: step {done}/{total}, loss {loss:.3f}")
 
-    trained = train(config, config_hash(config), preset, source.train, scratch, torch.device("cpu"),
-                    progress=step_progress, resume=False, keep_every=every)  # fmt: skip
-    scratch.unlink(missing_ok=True)
+    with tempfile.TemporaryDirectory(prefix="stfbench-recipe-") as scratch:  # its checkpoint is not kept
+        trained = train(config, config_hash(config), preset, source.train, Path(scratch) / "run.pt",
+                        torch.device("cpu"), progress=step_progress, resume=False, keep_every=every)  # fmt: skip
     target = guarded.release()  # after training; the target curves are reported, never used to choose
     points = []
     for iteration, seconds, weights in trained.kept:

@@ -37,6 +37,10 @@ class World:
                 dist.all_reduce(p.grad)
                 p.grad /= self.size
 
+    def any(self, flag: bool) -> bool:
+        """Whether ``flag`` is true on any rank (so that all ranks take the same branch)."""
+        return flag if self.size == 1 else any(self.gather(bool(flag)))  # object collective: gloo and nccl
+
     def gather(self, obj: Any) -> list[Any]:
         if self.size == 1:
             return [obj]

@@ -5,7 +5,10 @@ A :class:`GuardedTarget` owns the target dataset. Training and model selection g
 (``Scan.labels`` is ``None``); asking it for labels raises :class:`ProtocolError`. The final
 evaluation calls :meth:`GuardedTarget.release`, which the engine does once, after training and after
 the checkpoint that is evaluated has been fixed; only the released view reads labels. There is no
-other way to the target's label files through the engine.
+other way to the target's labels through the engine. One thing touches the label files before
+training, as opaque bytes: the run's data fingerprint (``engine.data.fingerprint``) hashes them, so that
+a relabelled tree is another configuration; the digest only names the record and checkpoint, and no
+random stream or training input derives from it.
 """
 
 from __future__ import annotations

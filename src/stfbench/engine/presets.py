@@ -14,6 +14,7 @@ linear warm-up then cosine (LiDARWeather's released config, ``shared/reference/m
 
 from __future__ import annotations
 
+import json
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -24,8 +25,9 @@ from ..errors import StfbenchError
 
 @dataclass(frozen=True)
 class BaseAugmentation:
-    """What the engine does to every training scan of every method, before the method's own augmentation:
-    the reference loaders' scan-level transform. mmdetection3d's SemanticKITTI pipeline (RandomFlip3D with
+    """What the engine does to every training scan of every method, after the method's own augmentation
+    (so that a scan mixed from two, by PolarMix or SJ, is transformed as one, as the released loaders
+    do): the reference loaders' scan-level transform. mmdetection3d's SemanticKITTI pipeline (RandomFlip3D with
     a horizontal and a vertical flip ratio of 0.5, GlobalRotScaleTrans over the full turn and 0.95-1.05);
     SPVNAS/PointDR's and LiDARWeather's loaders rotate and scale the same way without the flips. Each
     training scan gets its own draws from the run's ``base-augment`` stream (iteration, position in the
@@ -91,7 +93,7 @@ class Preset:
         d["backbone_params"] = dict(self.backbone_params)
         for key in ("description", "checkpoint_every"):
             del d[key]
-        return d
+        return json.loads(json.dumps(d))  # as a record holds it (tuples become lists)
 
     @classmethod
     def from_schedule(cls, schedule: Mapping[str, Any]) -> Preset:
@@ -103,7 +105,9 @@ class Preset:
         values = {"description": "as recorded", **{k: v for k, v in schedule.items() if k in known}}
         if isinstance(values.get("augmentation"), Mapping):
             aug = dict(values["augmentation"])
-            values["augmentation"] = BaseAugmentation(**{**aug, "scale": tuple(aug.get("scale", (0.95, 1.05)))})
+            values["augmentation"] = BaseAugmentation(
+                **{**aug, "scale": tuple(aug.get("scale", BaseAugmentation.scale))}
+            )
         return cls(**values)
 
 

@@ -5,7 +5,7 @@ config and its hash, the summed 19 x 19 confusion matrices overall and per weath
 every metric can be recomputed), per-class IoU and mIoU under each protocol, the training curve, wall
 times, library versions, the git commit and the data fingerprints. Records are written atomically; a
 complete record with the same config hash is reused unless ``--force``, and one with another hash (other
-data, threads, code version, parameters) is never replaced without ``--force``
+data, threads, stfbench version, parameters) is never replaced without ``--force``
 (:func:`config_differences` says what differs). While a run is in progress its process holds the
 record's lock (:class:`RecordLock`), so two processes never train the same record at once.
 """
@@ -120,27 +120,34 @@ class RecordLock:
         import fcntl
         import os
 
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        while True:
-            fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o666)
-            try:
-                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except BlockingIOError:
-                holder = os.pread(fd, 64, 0).decode(errors="replace").strip() or "unknown"
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            while True:
+                fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o666)
+                try:
+                    fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                except BlockingIOError:
+                    holder = os.pread(fd, 64, 0).decode(errors="replace").strip() or "unknown"
+                    os.close(fd)
+                    raise StfbenchError(
+                        f"{self.path.with_name(self.path.name[1:-5])}: another stfbench process (pid {holder}) is "
+                        "running this record; wait for it to finish or stop it"
+                    ) from None
+                try:
+                    same = os.stat(self.path).st_ino == os.fstat(fd).st_ino  # not unlinked by a releasing holder
+                except FileNotFoundError:
+                    same = False
+                if same:
+                    break
                 os.close(fd)
-                raise StfbenchError(
-                    f"{self.path.with_name(self.path.name[1:-5])}: another stfbench process (pid {holder}) is "
-                    "running this record; wait for it to finish or stop it"
-                ) from None
             try:
-                same = os.stat(self.path).st_ino == os.fstat(fd).st_ino  # not unlinked by a releasing holder
-            except FileNotFoundError:
-                same = False
-            if same:
-                break
-            os.close(fd)
-        os.ftruncate(fd, 0)
-        os.pwrite(fd, str(os.getpid()).encode(), 0)
+                os.ftruncate(fd, 0)
+                os.pwrite(fd, str(os.getpid()).encode(), 0)
+            except OSError:
+                os.close(fd)
+                raise
+        except OSError as err:
+            raise StfbenchError(f"{self.path}: cannot take the run's lock ({err.strerror or err})") from None
         self.fd = fd
         return self
 
@@ -158,7 +165,7 @@ def write_record(path: Path, record: dict[str, Any]) -> None:
 
 
 def step_statistics(stats: dict[str, list[float]]) -> dict[str, dict[str, Any]]:
-    """Each statistic a method logged (``drop_share``...): its value at every step (6 significant digits)
+    """Each statistic a method logged (``drop_share``...): its value at every step it was logged (6 significant digits)
     and their distribution over the steps: mean, sample sd, min, 10/50/90th percentiles, max."""
     out = {}
     for name, values in stats.items():

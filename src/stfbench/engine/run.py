@@ -124,9 +124,16 @@ def execute(
         raise Interrupted(f"{job.record}: not started (interrupted)")
     if not world.main:
         return _execute(job, request, world, progress)
-    with RecordLock(job.record):
+    with RecordLock(job.record), RecordLock(job.checkpoint):  # runs into other --runs share the checkpoint
         for stale in (job.record, job.checkpoint):  # left by a write that was killed half-way
             remove_stale_temporaries(stale)
+        existing = None if request.force else load_record(job.record)  # written since the plan was made?
+        if existing is not None:
+            if existing.get("config_hash") == job.hash:
+                return existing
+            differs = ", ".join(config_differences(existing.get("config", {}), job.config)[:4])
+            raise StfbenchError(f"{job.record}: another process wrote a complete record of another configuration "
+                                f"meanwhile ({differs}); pass --force to replace it")  # fmt: skip
         return _execute(job, request, world, progress)
 
 
@@ -302,7 +309,7 @@ def _run_pool(
             wait(futures)
         except KeyboardInterrupt:  # a second Ctrl-C: do not wait for the current steps
             killed = True
-            for process in list(getattr(pool, "_processes", None) or {}.values()):
+            for process in list((getattr(pool, "_processes", None) or {}).values()):
                 process.terminate()
         stopped = sum(1 for f in futures if f.done() and not f.cancelled() and isinstance(f.exception(), Interrupted))
         raise Interrupted(
@@ -321,7 +328,7 @@ def evaluate_checkpoint(
     """Evaluate a saved model on a target; optionally export SemanticKITTI-format predictions."""
     from ..backbones import build_backbone
     from ..datasets import export_predictions
-    from .train import load_checkpoint
+    from .train import load_checkpoint, one_line
 
     if scans is not None and (not isinstance(scans, int) or scans < 1):
         raise StfbenchError(f"--scans {scans}: expected an integer >= 1")
@@ -334,8 +341,9 @@ def evaluate_checkpoint(
         model.load_state_dict(state["backbone"])
         preset = Preset.from_schedule(state["config"]["schedule"])
     except (KeyError, TypeError, RuntimeError) as err:
-        why = " ".join(str(err).split())[:300]  # load_state_dict's message spans lines
-        raise StfbenchError(f"{checkpoint}: a damaged stfbench checkpoint ({type(err).__name__}: {why})") from None
+        raise StfbenchError(
+            f"{checkpoint}: a damaged stfbench checkpoint ({type(err).__name__}: {one_line(err)})"
+        ) from None
     model = model.to(device).eval()
     if scans is not None:
         from dataclasses import replace

@@ -1,10 +1,10 @@
 """Training: one seeded, resumable loop, the same for every method.
 
-Iteration ``t`` uses source scans ``order[t * B : (t + 1) * B]`` (``Streams.order``), each transformed by
-the preset's base augmentation with its own generator (iteration, position in the batch: the same for
-every method and every data-parallel split), a per-iteration generator for the method's augmentation,
-one for its training step and a per-iteration torch seed (dropout), so a run resumed from its
-checkpoint at ``t`` continues exactly as an uninterrupted one. The learning
+Iteration ``t`` uses source scans ``order[t * B : (t + 1) * B]`` (``Streams.order``), augmented by the
+method with a per-iteration generator, then transformed by the preset's base augmentation, each scan
+with its own generator (iteration, position in the batch: the same draws for every method and every
+data-parallel split); the training step gets a per-iteration generator and torch seed (dropout), so a
+run resumed from its checkpoint at ``t`` continues exactly as an uninterrupted one. The learning
 rate is set each iteration from the preset (warm-up, cosine). A non-finite loss stops the run, names
 the step and keeps the last good checkpoint; Ctrl-C finishes the current iteration, writes a
 checkpoint and stops.
@@ -90,7 +90,8 @@ CHECKPOINT_FORMAT = "stfbench-checkpoint/1"
 _CHECKPOINT_KEYS = ("config_hash", "config", "iteration", "backbone_name", "backbone_params", "backbone", "curve")
 
 
-def _one_line(err: BaseException) -> str:
+def one_line(err: BaseException) -> str:
+    """An error's message on one line (load_state_dict's spans several), at most 300 characters."""
     return " ".join(str(err).split())[:300] or type(err).__name__
 
 
@@ -106,14 +107,14 @@ def load_checkpoint(path: Path) -> dict[str, Any]:
         state = torch.load(path, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as err:
         if "global" not in str(err).lower():  # not a forbidden object: a file that is no pickle at all
-            raise StfbenchError(f"{path}: not a readable stfbench checkpoint ({_one_line(err)})") from None
+            raise StfbenchError(f"{path}: not a readable stfbench checkpoint ({one_line(err)})") from None
         why = next((line.strip() for line in str(err).splitlines() if "global" in line.lower()), "not plain data")
         raise StfbenchError(
             f"{path}: refused: it holds objects other than tensors and plain containers ({why}); "
             "stfbench checkpoints never do, and loading such a file could run code"
         ) from None
     except Exception as err:  # noqa: BLE001 - any unreadable file is the same problem to the user
-        raise StfbenchError(f"{path}: not a readable stfbench checkpoint ({_one_line(err)})") from None
+        raise StfbenchError(f"{path}: not a readable stfbench checkpoint ({one_line(err)})") from None
     if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
         raise StfbenchError(f"{path}: not an stfbench checkpoint (no format {CHECKPOINT_FORMAT!r})")
     missing = [k for k in _CHECKPOINT_KEYS if k not in state]
@@ -148,6 +149,8 @@ def train(
     params = list(backbone.parameters()) + (list(modules.parameters()) if modules is not None else [])
     optimizer = make_optimizer(preset, params)
     start, curve, stats = 0, [], {}
+    sums: dict[str, float] = {}  # the loss sums of the curve's current chunk (kept across a resume)
+    count = 0
     if resume and checkpoint.is_file():
         state = load_checkpoint(checkpoint)
         if state.get("config_hash") == config_hash:
@@ -157,6 +160,7 @@ def train(
             optimizer.load_state_dict(state["optimizer"])
             method.load_state(state["method_state"])
             start, curve, stats = state["iteration"], state["curve"], state.get("stats", {})
+            sums, count = dict(state.get("partial", {}).get("sums", {})), int(state.get("partial", {}).get("count", 0))
     order = streams.order(len(source), total * preset.batch_size)
 
     def snapshot(iteration: int) -> dict[str, Any]:
@@ -165,11 +169,10 @@ def train(
             "backbone_name": config["backbone"], "backbone_params": config["backbone_params"],
             "backbone": backbone.state_dict(), "modules": None if modules is None else modules.state_dict(),
             "optimizer": optimizer.state_dict(), "method_state": method.state(), "curve": curve, "stats": stats,
+            "partial": {"sums": dict(sums), "count": count},
         }  # fmt: skip
 
     t0 = time.perf_counter()
-    sums: dict[str, float] = {}
-    count = 0
     chunk = max(1, total // 50)
     last_saved = start
     kept: list[tuple[int, float, dict[str, torch.Tensor]]] = []
@@ -180,11 +183,11 @@ def train(
         for it in range(start, total):
             batch = [int(i) for i in order[it * preset.batch_size : (it + 1) * preset.batch_size]]
             mine = world.shard(list(range(len(batch))))  # positions in the global batch
-            base = preset.augmentation  # the same for every method: its own stream per scan
-            scans = [A.global_transform(source[batch[k]], streams.generator("base-augment", it, k), base.rotate,
-                                        base.scale, base.flip) for k in mine]  # fmt: skip
             aug_rng = streams.generator("augment", it)
-            scans = [method.augment(s, aug_rng, source) for s in scans]
+            scans = [method.augment(source[batch[k]], aug_rng, source) for k in mine]
+            base = preset.augmentation  # after the method's, as the loaders transform a mixed scan; same draws
+            scans = [A.global_transform(s, streams.generator("base-augment", it, k), base.rotate, base.scale,
+                                        base.flip) for s, k in zip(scans, mine, strict=True)]  # fmt: skip
             torch.manual_seed(streams.torch_seed("step", it))
             step = Step(backbone, scans, it, total, streams.generator("method", it), device, source,
                         preset.class_weighting, preset.autocast)  # fmt: skip
@@ -194,12 +197,12 @@ def train(
             loss = sum(losses.values())
             if not torch.isfinite(loss):
                 shown = ", ".join(f"{k}={float(v.detach()):.4g}" for k, v in losses.items())
-                kept = (
+                saved = (
                     f"the last good checkpoint (after step {last_saved}) is kept at {checkpoint}"
                     if last_saved
                     else "no checkpoint was written yet"
                 )
-                raise TrainingError(f"loss is not finite at step {it} ({shown}); stopped, {kept}")
+                raise TrainingError(f"loss is not finite at step {it} ({shown}); stopped, {saved}")
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             world.average_gradients(params)
@@ -219,7 +222,7 @@ def train(
                 progress(done, total, float(loss.detach()))
             if keep_every and done % keep_every == 0:
                 kept.append((done, time.perf_counter() - t0, {k: v.clone() for k, v in backbone.state_dict().items()}))
-            stopping = requested()
+            stopping = world.any(requested())  # every rank stops at the same step (or none does)
             if world.main and (done % preset.checkpoint_every == 0 or done == total or stopping):
                 _save(checkpoint, snapshot(done))
                 last_saved = done
