@@ -25,7 +25,7 @@ from typing import ClassVar
 import numpy as np
 
 from .errors import DataError, StfbenchError
-from .formats import encode_kitti_label, load_labels, load_points, write_atomic, write_bytes_atomic
+from .formats import encode_kitti_label, load_labels, load_points, not_a_file, write_atomic, write_bytes_atomic
 from .scan import Scan
 from .taxonomy import WEATHERS, LabelMap, get_label_map, to_semantickitti_raw
 
@@ -151,10 +151,8 @@ def _scan_files(folder: Path, suffix: str) -> tuple[list[Path], list[DataError]]
         p = folder / name
         if p.is_file():
             files.append(p)
-        elif p.is_symlink() and not p.exists():
-            problems.append(DataError(p, f"dangling symbolic link (to {os.readlink(p)})"))
         else:
-            problems.append(DataError(p, f"is not a regular {suffix} file"))
+            problems.append(DataError(p, not_a_file(p) or f"is not a regular {suffix} file"))
     return files, problems
 
 

@@ -35,12 +35,11 @@ Problems = list[str]
 MAX_RANGE_M = 1000.0
 
 
-def _missing_or_unreadable(path: Path) -> str | None:
-    """Why ``path`` cannot be read as a file, or None if it can be."""
+def not_a_file(path: Path) -> str | None:
+    """Why an existing name ``path`` cannot be read as a file (a dangling link, a folder), or None (a
+    file, or nothing there: a missing file is the caller's own problem to word)."""
     if path.is_symlink() and not path.exists():
         return f"dangling symbolic link (to {os.readlink(path)})"
-    if not path.exists():
-        return None
     if path.is_dir():
         return "is a folder, not a file"
     return None
@@ -55,7 +54,7 @@ def _read(path: Path, dtype) -> tuple[np.ndarray | None, Problems]:
 
 def load_points(path: Path, channels: int) -> tuple[np.ndarray | None, Problems]:
     """Read a float32 ``.bin`` of ``channels`` values per point; reports size, finiteness and range problems."""
-    odd = _missing_or_unreadable(path)
+    odd = not_a_file(path)
     if odd:
         return None, [odd]
     try:
@@ -78,7 +77,7 @@ def load_points(path: Path, channels: int) -> tuple[np.ndarray | None, Problems]
     far = (extent > MAX_RANGE_M) & finite.all(axis=1)
     if far.any():
         farthest = float(extent[far].max())
-        problems.append(f"{int(far.sum())} points lie more than {MAX_RANGE_M:g} m from the sensor "
+        problems.append(f"{int(far.sum())} points have a coordinate beyond {MAX_RANGE_M:g} m from the sensor "
                         f"(up to {farthest:.3g} m): corrupt coordinates?")  # fmt: skip
     if not np.isfinite(points[:, 3:]).all():
         problems.append("NaN or infinite intensity")
@@ -87,7 +86,7 @@ def load_points(path: Path, channels: int) -> tuple[np.ndarray | None, Problems]
 
 def load_labels(path: Path, dtype: type, n_points: int | None) -> tuple[np.ndarray | None, Problems]:
     """Read a ``.label`` file of 4-byte integers and check that it has one label per point."""
-    odd = _missing_or_unreadable(path)
+    odd = not_a_file(path)
     if odd:
         return None, [odd]
     try:
@@ -115,9 +114,10 @@ def _umask() -> int:
     return mask
 
 
+_UMASK = _umask()
 #: The mode a plain ``open()`` would give a new file (``mkstemp`` makes 0600): others' tools read results.
-FILE_MODE = 0o666 & ~_umask()
-DIR_MODE = 0o777 & ~_umask()
+FILE_MODE = 0o666 & ~_UMASK
+DIR_MODE = 0o777 & ~_UMASK
 
 
 def write_bytes_atomic(path: Path, data: bytes) -> None:

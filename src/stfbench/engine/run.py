@@ -36,7 +36,7 @@ from .records import (
     record_path,
     step_statistics,
     write_record,
-)  # fmt: skip
+)
 from .stop import Interrupted, init_worker, requested, sigint_blocked
 from .train import configure_torch, train
 
@@ -127,13 +127,12 @@ def execute(
     with RecordLock(job.record), RecordLock(job.checkpoint):  # runs into other --runs share the checkpoint
         for stale in (job.record, job.checkpoint):  # left by a write that was killed half-way
             remove_stale_temporaries(stale)
-        existing = None if request.force else load_record(job.record)  # written since the plan was made?
+        existing, differs = _standing(job, request.force)  # written by another process since the plan?
         if existing is not None:
-            if existing.get("config_hash") == job.hash:
-                return existing
-            differs = ", ".join(config_differences(existing.get("config", {}), job.config)[:4])
+            return existing
+        if differs is not None:
             raise StfbenchError(f"{job.record}: another process wrote a complete record of another configuration "
-                                f"meanwhile ({differs}); pass --force to replace it")  # fmt: skip
+                                f"meanwhile ({', '.join(differs[:4])}); pass --force to replace it")  # fmt: skip
         return _execute(job, request, world, progress)
 
 
@@ -217,20 +216,32 @@ def _folders(request: Request) -> None:
             raise StfbenchError(f"{flag} {folder}: cannot create it ({err.strerror or err})") from None
 
 
+def _standing(job: Job, force: bool) -> tuple[dict[str, Any] | None, list[str] | None]:
+    """What stands at a job's record path: ``(record, None)`` a complete record to reuse; ``(None,
+    differences)`` a complete record of another configuration, never replaced without ``force``;
+    ``(None, None)`` nothing complete (or ``force``): run it."""
+    existing = None if force else load_record(job.record)
+    if existing is None:
+        return None, None
+    if existing.get("config_hash") == job.hash:
+        return existing, None
+    return None, config_differences(existing.get("config", {}), job.config) or ["config hash"]
+
+
 def _plan(request: Request, jobs: list[Job]) -> tuple[list[Job], list[tuple[Job, dict[str, Any]]]]:
     """Jobs to run, and complete records to reuse. A complete record of *another* configuration at a
     job's path is never replaced without ``--force``: the whole request is refused, naming what differs."""
     todo, reuse, conflicts = [], [], []
     for job in jobs:
-        existing = load_record(job.record)
-        if existing is None or request.force:
-            todo.append(job)
-        elif existing.get("config_hash") == job.hash:
+        existing, differs = _standing(job, request.force)
+        if existing is not None:
             reuse.append((job, existing))
+        elif differs is not None:
+            conflicts.append((job, differs))
         else:
-            conflicts.append((job, config_differences(existing.get("config", {}), job.config)))
+            todo.append(job)
     if conflicts:
-        shown = "; ".join(f"{job.record} ({', '.join(diff[:4]) or 'config hash'})" for job, diff in conflicts[:3])
+        shown = "; ".join(f"{job.record} ({', '.join(diff[:4])})" for job, diff in conflicts[:3])
         more = f" and {len(conflicts) - 3} more" if len(conflicts) > 3 else ""
         raise StfbenchError(
             f"complete records of another configuration exist where this run would write: {shown}{more}; "
