@@ -5,11 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from stfbench.engine.presets import get_preset
 from stfbench.errors import StfbenchError
 from stfbench.synth.raycast import sweep
 from stfbench.synth.scene import LAYOUTS, STYLES, make_scene
 from stfbench.synth.sensors import get_sensor
-from stfbench.synth.worlds import simulate
+from stfbench.synth.worlds import SPLIT_OFFSET, simulate
 from stfbench.taxonomy import CLASS_NAMES, NUM_CLASSES, get_label_map
 
 # SemanticKITTI class frequencies in % of all points (weather.md 4.1): the eight largest
@@ -36,6 +37,23 @@ def test_eight_largest_classes_within_a_factor_of_two_of_semantickitti(kitti_spl
     for name, ref in KITTI_TOP8.items():
         ratio = share[CLASS_NAMES.index(name)] / ref
         assert 0.5 <= ratio <= 2.0, (name, round(share[CLASS_NAMES.index(name)], 2), ref)
+
+
+def _class_points(domain: str, scans: int) -> np.ndarray:
+    kitti = get_label_map("semantickitti")
+    counts = np.zeros(256, np.int64)
+    for j in range(scans):
+        counts += np.bincount(kitti.apply(simulate(domain, 0, SPLIT_OFFSET["val"] + j)[0].raw), minlength=256)
+    return counts[:NUM_CLASSES]
+
+
+@pytest.mark.parametrize(("domain", "role"), [("semantickitti", "source_val_scans"), ("semanticstf", "target_scans")])
+def test_the_cpu_presets_evaluation_splits_hold_2000_points_of_every_class(domain, role):
+    """Issue #12: the held-out source scans and the clear target of the committed study are large enough
+    that no class's IoU rests on a few hundred points (seed 0, the study's data seed)."""
+    counts = _class_points(domain, getattr(get_preset("cpu"), role))
+    short = {CLASS_NAMES[c]: int(n) for c, n in enumerate(counts) if n < 2000}
+    assert not short
 
 
 def test_scenes_differ_in_layout_and_content():

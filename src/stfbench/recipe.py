@@ -69,6 +69,9 @@ CANDIDATES: dict[str, Candidate] = {
         Candidate("sgd-weighted-bf16-w16-1200", "weighted, bf16, width 16, 1200 iterations (the cosine ends there)",
                   {"class_weighting": "inverse_sqrt", "autocast": True, "backbone_params": {"channels": 16},
                    "iterations": 1200}),
+        Candidate("sgd-weighted-bf16-w16-1000", "weighted, bf16, width 16, 1000 iterations (the cosine ends there)",
+                  {"class_weighting": "inverse_sqrt", "autocast": True, "backbone_params": {"channels": 16},
+                   "iterations": 1000}),
         Candidate("sgd-weighted-bf16-w12", "weighted, bf16, base width 12",
                   {"class_weighting": "inverse_sqrt", "autocast": True, "backbone_params": {"channels": 12}}),
     )

@@ -14,12 +14,11 @@ body and cabin boxes, trucks, buses and trailers, parked bicycles and motorcycle
 riders on their vehicles. Rider and vehicle are both labelled bicyclist (or motorcyclist), as
 SemanticKITTI annotates riders [unverified; the dataset's annotation guide was not available].
 
-The rare classes are commoner than on a real road, so that a few hundred scans teach every class and a
-held-out split of 64 scans holds at least 2,000 points of each (issue #12): a third of the moving
-vehicles are trucks, buses or motorcycles with riders, and most poles carry a sign. In the KITTI-like
-world this gives 0.06 % motorcyclist points, 0.12 % truck and 0.05 % traffic-sign (SemanticKITTI's
-shares, from the ``content`` of semantic-kitti.yaml as remembered [unverified]: about 0.004 %, 0.17 %
-and 0.08 %); the large classes keep their shares (road 33 %, vegetation 19 %).
+The rare classes are commoner than on a real road, so that a few hundred scans teach every class and the
+``cpu`` preset's 64 held-out scans and 96 clear-target scans hold at least 2,000 points of each (issue
+#12, asserted in ``tests/test_synth_scene.py``): a third of the moving vehicles are trucks, buses or
+motorcycles with riders, a few parking bays and a share of the parked two-wheelers hold motorcycles, and
+most poles carry a sign. The large classes keep SemanticKITTI's shares within a factor of two (tested).
 
 A :class:`SceneStyle` sets the layout mix and densities per domain: ``kitti`` (European residential
 and city streets), ``synlidar`` (wider roads, more open space, CAD-perfect shapes: no foliage
@@ -359,11 +358,11 @@ def _street(b: _Builder, w: float, sides: tuple[_Side, _Side], gaps: list[tuple[
             x += 14 * np.sign(x or 1)
         yaw = (0.0 if lane < 0 else np.pi) + rng.normal(0, 0.03)
         u = rng.random()  # richer in trucks and motorcyclists than real traffic (module docstring)
-        if u < 0.68:
+        if u < 0.64:
             b.car(x, lane, yaw, moving=True)
-        elif u < 0.77:
+        elif u < 0.73:
             b.truck(x, lane, yaw, moving=True)
-        elif u < 0.81:
+        elif u < 0.77:
             b.bus(x, lane, yaw, moving=True)
         elif u < 0.97:
             b.two_wheeler(x, lane, yaw, MOTORCYCLE, rider=MOTORCYCLIST)
@@ -389,8 +388,10 @@ def _street_side(b: _Builder, s: int, w: float, p: _Side, segments: list[tuple[f
             while x < x1 - 3:
                 if rng.random() < min(1.0, style.cars_per_10m * 0.55):
                     u = rng.random()
-                    if u < 0.97:
+                    if u < 0.94:
                         b.car(x + 2.4, s * (y + 1.15), rng.normal(0, 0.04) + (np.pi if s > 0 else 0))
+                    elif u < 0.97:  # a motorcycle in a car's bay (SemanticKITTI's are mostly parked)
+                        b.two_wheeler(x + 2.4, s * (y + 1.15), rng.normal(0, 0.2), MOTORCYCLE)
                     elif u < 0.99:
                         b.trailer(x + 2.4, s * (y + 1.15), 0.0)
                     else:
@@ -407,7 +408,7 @@ def _street_side(b: _Builder, s: int, w: float, p: _Side, segments: list[tuple[f
                 b.pole(x, s * (y + 0.4), s, sign=rng.random() < 0.6)
                 x += rng.uniform(15, 40)
             for _ in range(rng.poisson((x1 - x0) / 60 * 0.3)):  # parked bicycles and motorcycles
-                kind = BICYCLE if rng.random() < 0.7 else MOTORCYCLE
+                kind = BICYCLE if rng.random() < 0.6 else MOTORCYCLE
                 b.two_wheeler(rng.uniform(x0, x1), s * (y + p.sidewalk - 0.5), rng.normal(np.pi / 2, 0.3), kind)
             if rng.random() < 0.3:
                 b.box(rng.uniform(x0, x1), s * (y + p.sidewalk - 0.4), 0.5, 0.3, 0.3, 0.5, OTHER_OBJECT)
