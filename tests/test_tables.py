@@ -16,7 +16,7 @@ from stfbench.errors import StfbenchError
 from stfbench.methods import METHODS, get_method, method_params, variant_name
 from stfbench.metrics import ConfusionMatrix, mean_iou, sparse
 from stfbench.records import FORMAT, record_path
-from stfbench.stats import Runs, paired_difference
+from stfbench.stats import Cell, Runs, paired_difference
 from stfbench.studies import STUDIES
 from stfbench.tables import TABLES, build, paper_notes, render
 
@@ -33,7 +33,13 @@ def cm(correct: int, wrong: int, classes=(0, 8, 9)) -> ConfusionMatrix:
     return ConfusionMatrix(19, m)
 
 
-def record(method: str, seed: int, scans: list[ConfusionMatrix], sets=None, schedule=None, weathers=None) -> dict:
+def record(
+    method: str, seed: int, scans: list[ConfusionMatrix], sets=None, schedule=None, weathers=None,
+    in_domain: list[ConfusionMatrix] | None = None, clear: list[ConfusionMatrix] | None = None,
+    source: str = "synthetic-kitti",
+) -> dict:  # fmt: skip
+    """A complete run record; ``in_domain`` and ``clear`` are the held-out source and clear-target scans
+    (clear-target scan ``j`` is target scan ``j`` before the weather)."""
     cls = get_method(method)
     params = method_params(method, sets or {})
     weathers = weathers or ["snow", "rain"] * (len(scans) // 2) + ["snow"] * (len(scans) % 2)
@@ -46,16 +52,22 @@ def record(method: str, seed: int, scans: list[ConfusionMatrix], sets=None, sche
             "variant": variant_name(cls, params),
             "seed": seed,
             "preset": "cpu",
-            "source": "synthetic-kitti",
+            "source": source,
             "target": "synthetic-stf",
             "schedule": schedule or SCHEDULE,
-            "data": {"source": "a", "target": "b"},
+            "data": {"source": source, "target": "b"},
             "backbone": "rangeunet",
         },  # fmt: skip
         "per_scan": [
-            {"id": f"{k:06d}", "weather": w, "cm": sparse(c)}
+            {"id": f"val/synth_0000_{k:05d}", "weather": w, "cm": sparse(c)}
             for k, (c, w) in enumerate(zip(scans, weathers, strict=True))
         ],
+        "source_val": None
+        if in_domain is None
+        else {"per_scan": [{"id": f"08/{k:06d}", "weather": None, "cm": sparse(c)} for k, c in enumerate(in_domain)]},
+        "clear_target": None
+        if clear is None
+        else {"per_scan": [{"id": f"08/{k:06d}", "weather": None, "cm": sparse(c)} for k, c in enumerate(clear)]},
         "metrics": {},  # recomputed from per_scan by the tables; kept for record readers
         "confusion": {},
         "environment": {"stfbench": "0.1.0", "threads": 1, "git_commit": "0" * 40},
@@ -140,10 +152,86 @@ def test_the_compare_table_keeps_published_rows_in_their_own_labelled_block(tmp_
     assert all(line.miou.n == 3 for line in table.lines) and table.seeds == (0, 1, 2)
     text = render([table], "markdown")
     measured, published = text.split("Reported by the paper, not measured here")
-    assert "Oracle" not in measured and "Oracle" in published and "Ours (lga)" in measured
+    assert not [r for r in measured.splitlines() if r.startswith("| Oracle")] and "Ours (lga)" in measured
+    assert "Reference rows not run yet: Oracle" in measured and "| Oracle" in published
     lga = next(line for line in table.lines if line.label == "Ours (lga)")
     assert lga.diff.significant and "▲" in next(r for r in measured.splitlines() if r.startswith("| Ours (lga)"))
     assert "PolarMix: the per-class IoUs average 30.07, the paper states 26.6" in published
+
+
+def _referenced_runs(tmp_path, target_gain=None, source_gain=None) -> Path:
+    """Records of every compare row with in-domain and clear-target scans, and the Oracle's. Each method in
+    ``target_gain`` (``source_gain``) gains that many correct points per class on every target
+    (in-domain) scan; the clear target of a street is its target scan plus 10 correct points."""
+    target_gain, source_gain, runs = target_gain or {}, source_gain or {}, tmp_path / "runs"
+    for row in (*STUDIES["compare"].rows, *STUDIES["compare"].references):
+        for s in range(3):
+            t, g = target_gain.get(row.method, 0) if not row.source else 30, source_gain.get(row.method, 0)
+            target = [cm(20 + t + k + s, 10) for k in range(6)]
+            in_domain, clear = [cm(40 + g + k, 10) for k in range(4)], [cm(30 + t + k + s, 10) for k in range(6)]
+            source = row.source or "synthetic-kitti"
+            write(runs, record(row.method, s, target, in_domain=in_domain, clear=clear, source=source))
+    return runs
+
+
+def test_reference_rows_stand_apart_from_the_methods_and_are_never_a_baseline(tmp_path):
+    (table,) = build("compare", _referenced_runs(tmp_path), reps=100)
+    labels = [line.label for line in table.references]
+    assert labels == ["In-domain: Source-only on the held-out source scans (clear)",
+                      "Clear target: Source-only on the same STF-like streets before the weather",
+                      "Oracle (STF-like train split, labelled)"]  # fmt: skip
+    assert all(line.diff is None for line in table.references) and "Oracle" not in [ln.label for ln in table.lines]
+    base = next(line for line in table.lines if line.label == "Source-only")
+    in_domain, clear, oracle = (line.miou.mean for line in table.references)
+    assert in_domain > clear > base.miou.mean and oracle > base.miou.mean
+    text = render([table], "markdown")
+    main, rest = text.split("Reference rows, not source-only comparisons")
+    assert "| Oracle" not in main and "| Oracle" in rest.split("Reported by the paper")[0]
+    assert {"reference", "resilience"} <= {row.split(",")[1] for row in render([table], "csv").splitlines()}
+    assert [r["label"] for r in json.loads(render([table], "json"))["tables"][0]["reference"]] == labels
+
+
+def test_resilience_tells_learning_the_source_faster_from_resisting_the_weather(tmp_path):
+    runs = _referenced_runs(tmp_path, target_gain={"lga": 6, "dropout": 6}, source_gain={"dropout": 60})
+    (table,) = build("compare", runs, reps=300)
+    res = {r.label: r for r in table.resilience}
+    base, lga, dropout = res["Source-only"], res["Ours (lga)"], res["Dropout"]
+    assert base.diff_in_domain is None and base.vs_in_domain.mean == pytest.approx(
+        np.mean(np.array(base.target.values) / np.array(base.in_domain.values)))  # fmt: skip
+    # lga gains on the target only: its ratio rises, its interval above zero
+    assert lga.diff_in_domain.low > 0 and lga.vs_in_domain.mean > base.vs_in_domain.mean
+    # dropout gains as much on the target but far more in-domain: a better source learner, less resilient
+    assert dropout.target.mean == pytest.approx(lga.target.mean) and dropout.diff_in_domain.high < 0
+    assert dropout.diff_clear.mean == pytest.approx(lga.diff_clear.mean)  # the clear target tells them apart not
+    assert "target / in-domain" in render([table], "markdown")
+
+
+def test_each_weathers_drop_is_measured_from_the_clear_target_over_the_same_streets(tmp_path):
+    from stfbench.stats import weather_drop
+
+    snow, rain = cm(20, 30), cm(40, 10)
+    clear = [cm(40, 10)] * 4  # rain took nothing from these streets, snow a lot
+    runs = runs_of("a", [record("source_only", s, [snow, rain] * 2, weathers=["snow", "rain"] * 2, clear=clear)
+                         for s in range(2)])  # fmt: skip
+    rain_drop, rain_interval = weather_drop(runs, "rain", reps=100)
+    assert rain_drop.values == (0.0, 0.0) and (rain_interval.low, rain_interval.high) == (0.0, 0.0)
+    snow_drop, snow_interval = weather_drop(runs, "snow", reps=100)
+    expected = 100 * float(mean_iou(snow.matrix * 2, subset=True) - mean_iou(clear[0].matrix * 2, subset=True))
+    assert snow_drop.mean == pytest.approx(expected) and expected < -5 and snow_interval.high < 0
+    streets = runs_of("b", [record("source_only", 0, [snow, rain] * 2, weathers=["snow", "rain"] * 2,
+                                   clear=[cm(30, 20), cm(40, 10)] * 2)])  # fmt: skip
+    assert weather_drop(streets, "rain")[0].values == (0.0,)  # rain's streets 1 and 3, not the first two scans
+    no_clear = runs_of("c", [record("source_only", 0, [snow, rain])])
+    assert weather_drop(no_clear, "snow") == (Cell((), ()), None)  # a record without a clear target: nothing
+
+
+def test_the_weather_table_shows_each_weathers_drop(tmp_path):
+    (table,) = build("weather", _referenced_runs(tmp_path), reps=100)
+    assert [line.label for line in table.drops] == [line.label for line in table.lines]
+    assert all(line.cells[w].mean < 0 for line in table.drops for w in ("snow", "rain", "all"))  # clear: +10
+    assert not any(line.cells["dense_fog"].n for line in table.drops)  # no dense-fog scan: no number
+    assert [line.label for line in table.references] == ["Oracle (STF-like train split, labelled)"]
+    assert "drop from the clear target" in render([table], "markdown")
 
 
 def test_the_papers_ordering_is_judged_by_adjacent_paired_differences(tmp_path):
@@ -223,7 +311,7 @@ def test_records_of_different_environments_are_stated_under_the_table(tmp_path):
         rec["environment"] = {**rec["environment"], "threads": 2 if s == 2 else 1, "git_commit": f"{s % 2}" * 40}
         write(runs, rec)
     (table,) = build("compare", runs, reps=20)
-    (note,) = table.notes
+    (note,) = [n for n in table.notes if n.startswith("Records made in different environments")]
     assert "git_commit 0000000 (2 runs), 1111111 (1 runs)" in note and "threads 1 (2 runs), 2 (1 runs)" in note
     assert "stfbench" not in note  # the same everywhere: not mentioned
     for fmt in ("markdown", "latex", "json"):

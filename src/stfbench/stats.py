@@ -13,12 +13,26 @@ saw the same scans), recompute both mIoUs from the summed per-scan confusion mat
 of per-scan mIoUs), and average the differences. The percentile interval of ``reps`` such draws is
 reported, with ``P(improvement)``, the share of draws whose difference is above zero. A difference is
 marked only where its interval excludes zero. The generator is seeded, so tables are reproducible.
+
+A record holds per-scan matrices of three *parts* (:data:`PARTS`): the target, the source's held-out
+scans (in-domain, clear) and, for a synthetic target, the clear target (the same streets before the
+weather). Two statistics are built on them (issue #12):
+
+* *Resilience* ``rho_ref(k) = mIoU_target(k) / mIoU_ref(k)`` per seed, ``ref`` the in-domain or the
+  clear-target part: a method that only learns the source better keeps its ratio, one that resists the
+  weather raises it. Its paired difference against the baseline, ``mean_k rho_m(k) - rho_b(k)`` (in ratio
+  units), is bootstrapped as above with the seeds drawn once and the target scans and the reference scans
+  drawn each on their own (both shared by method and baseline).
+* *Weather drop* ``mIoU_w(target) - mIoU(clear target over the same streets)`` per seed: target scan
+  ``j`` is clear-target scan ``j`` after the weather, so the pair differs by the weather alone; it is
+  bootstrapped over seeds and streets, each drawn street counting in both terms.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+import re
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -27,6 +41,13 @@ from .errors import StfbenchError
 from .metrics import ALL, class_iou, dense, mean_iou
 
 REPS = 2000
+
+#: Where a record keeps each part's per-scan matrices (module docstring).
+PARTS: Mapping[str, Callable[[dict], list | None]] = {
+    "target": lambda record: record.get("per_scan"),
+    "in_domain": lambda record: (record.get("source_val") or {}).get("per_scan"),
+    "clear_target": lambda record: (record.get("clear_target") or {}).get("per_scan"),
+}
 
 
 @dataclass(frozen=True)
@@ -73,43 +94,64 @@ class Runs:
     records: Mapping[int, dict]
 
     def __post_init__(self):
-        self._scans: dict[int, tuple[list[str], list[str], np.ndarray]] = {}
+        self._scans: dict[tuple[int, str], tuple[list[str], list[str], np.ndarray]] = {}
 
     @property
     def seeds(self) -> tuple[int, ...]:
         return tuple(sorted(self.records))
 
-    def scans(self, seed: int) -> tuple[list[str], list[str], np.ndarray]:
-        """``(ids, weathers, (N, C, C) matrices)`` of one seed's target scans, sorted by scan id."""
-        if seed not in self._scans:
-            rows = sorted(self.records[seed]["per_scan"], key=lambda r: r["id"])
+    def scans(self, seed: int, part: str = "target") -> tuple[list[str], list[str], np.ndarray]:
+        """``(ids, weathers, (N, C, C) matrices)`` of one seed's scans of ``part`` (:data:`PARTS`), sorted by
+        scan id; none where the record does not have the part."""
+        if (seed, part) not in self._scans:
+            rows = sorted(PARTS[part](self.records[seed]) or [], key=lambda r: r["id"])
             cms = np.stack([dense(r["cm"]).matrix for r in rows]) if rows else np.zeros((0, 19, 19), np.int64)
-            self._scans[seed] = ([r["id"] for r in rows], [r["weather"] or "clear" for r in rows], cms)
-        return self._scans[seed]
+            self._scans[seed, part] = ([r["id"] for r in rows], [r.get("weather") or "clear" for r in rows], cms)
+        return self._scans[seed, part]
 
-    def matrices(self, seed: int, weather: str = ALL) -> np.ndarray:
-        _, weathers, cms = self.scans(seed)
+    def matrices(self, seed: int, weather: str = ALL, part: str = "target") -> np.ndarray:
+        _, weathers, cms = self.scans(seed, part)
         return cms if weather == ALL else cms[np.asarray(weathers) == weather]
 
-    def class_iou(self, weather: str = ALL, protocol: str = "semantickitti") -> dict[str, Cell]:
+    def class_iou(self, weather: str = ALL, protocol: str = "semantickitti", part: str = "target") -> dict[str, Cell]:
         """Per-class IoU cells (percent) over seeds, keyed by class name."""
         from .taxonomy import CLASS_NAMES
 
-        if not self.has(weather):
+        if not self.has(weather, part):
             return {c: Cell((), ()) for c in CLASS_NAMES}
-        per_seed = np.stack([class_iou(self.matrices(s, weather).sum(0), protocol, weather != ALL) for s in self.seeds])
+        per_seed = np.stack(
+            [class_iou(self.matrices(s, weather, part).sum(0), protocol, weather != ALL) for s in self.seeds]
+        )
         return {c: _cell(100 * per_seed[:, i], self.seeds) for i, c in enumerate(CLASS_NAMES)}
 
-    def has(self, weather: str) -> bool:
-        return all(len(self.matrices(s, weather)) for s in self.seeds)
+    def has(self, weather: str, part: str = "target") -> bool:
+        return all(len(self.matrices(s, weather, part)) for s in self.seeds)
 
-    def miou(self, weather: str = ALL, protocol: str = "semantickitti") -> Cell:
-        if not self.has(weather):
+    def miou(self, weather: str = ALL, protocol: str = "semantickitti", part: str = "target") -> Cell:
+        if not self.has(weather, part):
             return Cell((), ())
+        subset = weather != ALL
         return _cell(
-            [100 * float(mean_iou(self.matrices(s, weather).sum(0), protocol, weather != ALL)) for s in self.seeds],
+            [100 * float(mean_iou(self.matrices(s, weather, part).sum(0), protocol, subset)) for s in self.seeds],
             self.seeds,
         )
+
+    def streets(self, seed: int, weather: str = ALL) -> tuple[np.ndarray, np.ndarray]:
+        """The target scans of ``weather`` and the clear-target scans of the same streets, aligned: scan
+        ``j`` of both (the trailing number of the id; module docstring). Empty where a street is missing."""
+        ids, weathers, cms = self.scans(seed)
+        clear_ids, _, clear = self.scans(seed, "clear_target")
+        at = {_street(i): k for k, i in enumerate(clear_ids)}
+        keep = [k for k, w in enumerate(weathers) if weather in (ALL, w)]
+        if not keep or any(_street(ids[k]) not in at for k in keep):
+            return np.zeros((0, 19, 19), np.int64), np.zeros((0, 19, 19), np.int64)
+        return cms[keep], clear[[at[_street(ids[k])] for k in keep]]
+
+
+def _street(scan_id: str) -> int:
+    """Scan ``j`` of a split: the number its id ends with (``val/synth_0000_00017``, ``08/000017``)."""
+    m = re.search(r"(\d+)$", scan_id)
+    return int(m.group(1)) if m else -1
 
 
 def _cell(values: Sequence[float], seeds: Sequence[int]) -> Cell:
@@ -125,9 +167,7 @@ def paired_difference(
     seed: int = 0,
 ) -> Difference:
     """``method - baseline`` in mIoU percentage points over their common seeds (module docstring)."""
-    common = sorted(set(method.seeds) & set(baseline.seeds))
-    if not common:
-        raise StfbenchError(f"{method.label} and {baseline.label} share no seed; run the same --seeds for both")
+    common = _common(method, baseline)
     a, b = [], []
     for k in common:
         ids_m, _, _ = method.scans(k)
@@ -136,25 +176,104 @@ def paired_difference(
             raise StfbenchError(f"{method.label} and {baseline.label}, seed {k}: evaluated on different target scans")
         a.append(method.matrices(k, weather))
         b.append(baseline.matrices(k, weather))
-    subset = weather != ALL
-    a_cm, b_cm = np.stack(a), np.stack(b)  # (S, N, C, C)
-    if a_cm.shape[1] == 0:  # no scan of this weather
+    return _bootstrap([[np.stack(a), np.stack(b)]], lambda m: m[0][0] - m[0][1], protocol, weather != ALL, reps,
+                      seed, common, scale=100.0)  # fmt: skip
+
+
+def resilience(runs: Runs, reference: str, protocol: str = "semantickitti") -> Cell:
+    """Per seed ``mIoU_target / mIoU_reference`` (a ratio, not percent), ``reference`` ``in_domain`` or
+    ``clear_target`` (module docstring); empty where a record lacks the part."""
+    target, ref = runs.miou(ALL, protocol), runs.miou(ALL, protocol, reference)
+    if not target.n or not ref.n:
+        return Cell((), ())
+    return _cell([t / r if r > 0 else math.nan for t, r in zip(target.values, ref.values, strict=True)], runs.seeds)
+
+
+def paired_resilience_difference(
+    method: Runs, baseline: Runs, reference: str, protocol: str = "semantickitti", reps: int = REPS, seed: int = 0
+) -> Difference:
+    """``rho_method - rho_baseline`` over the common seeds, in ratio units (module docstring)."""
+    common = _common(method, baseline)
+    for part in ("target", reference):
+        for k in common:
+            if method.scans(k, part)[0] != baseline.scans(k, part)[0]:
+                raise StfbenchError(f"{method.label} and {baseline.label}, seed {k}: evaluated on different "
+                                    f"{part.replace('_', ' ')} scans")  # fmt: skip
+    groups = [[np.stack([r.matrices(k, ALL, part) for k in common]) for r in (method, baseline)]
+              for part in ("target", reference)]  # fmt: skip
+    if any(g[0].shape[1] == 0 for g in groups):
         return Difference(math.nan, math.nan, math.nan, math.nan, tuple(common))
-    point = float(np.mean(mean_iou(a_cm.sum(1), protocol, subset) - mean_iou(b_cm.sum(1), protocol, subset)))
+
+    def ratio(m):
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return m[0][0] / m[1][0] - m[0][1] / m[1][1]
+
+    return _bootstrap(groups, ratio, protocol, False, reps, seed, common)
+
+
+def weather_drop(runs: Runs, weather: str = ALL, protocol: str = "semantickitti", reps: int = REPS, seed: int = 0):
+    """Per seed, ``weather``'s target mIoU minus the clear target's over the same streets (percentage
+    points), as a :class:`Cell`, and its bootstrap interval over seeds and streets as a
+    :class:`Difference` (module docstring); both empty where a record has no clear target."""
+    pairs = [runs.streets(k, weather) for k in runs.seeds]
+    if not runs.seeds or any(len(t) == 0 for t, _ in pairs):
+        return Cell((), ()), None
+    sizes = {len(t) for t, _ in pairs}
+    subset = weather != ALL
+    values = [
+        100 * float(mean_iou(t.sum(0), protocol, subset) - mean_iou(c.sum(0), protocol, subset)) for t, c in pairs
+    ]
+    if len(sizes) > 1:  # streets differ between seeds: no stacked bootstrap
+        return _cell(values, runs.seeds), None
+    groups = [[np.stack([t for t, _ in pairs]), np.stack([c for _, c in pairs])]]
+    diff = _bootstrap(groups, lambda m: m[0][0] - m[0][1], protocol, subset, reps, seed, runs.seeds, scale=100.0)
+    return _cell(values, runs.seeds), diff
+
+
+def _common(method: Runs, baseline: Runs) -> list[int]:
+    common = sorted(set(method.seeds) & set(baseline.seeds))
+    if not common:
+        raise StfbenchError(f"{method.label} and {baseline.label} share no seed; run the same --seeds for both")
+    return common
+
+
+def _bootstrap(
+    groups: Sequence[Sequence[np.ndarray]],
+    statistic: Callable[[list[list[np.ndarray]]], np.ndarray],
+    protocol: str,
+    subset: bool,
+    reps: int,
+    seed: int,
+    seeds: Sequence[int],
+    scale: float = 1.0,
+) -> Difference:
+    """The point value and the hierarchical bootstrap of ``statistic``, averaged over seeds.
+
+    ``groups[g][j]`` is an ``(S, N_g, C, C)`` stack of per-scan matrices; the arrays of a group are
+    evaluated on the same scans, so they share each draw of scans. Every draw picks ``S`` seeds with
+    replacement (one pick for all groups), then for each group and picked seed ``N_g`` scans with
+    replacement; ``statistic`` gets the ``(..., S)`` mIoUs ``m[g][j]`` of the resampled sums.
+    """
+    if any(g[0].shape[1] == 0 for g in groups):  # no scan of this weather
+        return Difference(math.nan, math.nan, math.nan, math.nan, tuple(seeds))
+    point = float(np.mean(statistic([[mean_iou(a.sum(1), protocol, subset) for a in g] for g in groups])))
     rng = np.random.default_rng(seed)
-    s, n = a_cm.shape[:2]
-    shape = a_cm.shape[2:]
-    flat_a, flat_b = a_cm.reshape(s, n, -1).astype(np.float64), b_cm.reshape(s, n, -1).astype(np.float64)
+    s = groups[0][0].shape[0]
+    shape = groups[0][0].shape[2:]
+    flat = [[a.reshape(s, a.shape[1], -1).astype(np.float64) for a in g] for g in groups]
     draws = []
     for start in range(0, reps, 100):  # 100 draws at a time: (100, S, N, C*C) stays small
         r = min(100, reps - start)
         picked = rng.integers(0, s, (r, s))  # seeds, with replacement
-        scans = rng.integers(0, n, (r, s, n))  # each drawn seed's scans, with replacement
-        offset = (np.arange(r * s) * n).reshape(r, s, 1)
-        weights = np.bincount((scans + offset).ravel(), minlength=r * s * n).reshape(r, s, n).astype(np.float64)
-        sum_a = np.einsum("rsn,rsnk->rsk", weights, flat_a[picked]).reshape(r, s, *shape)
-        sum_b = np.einsum("rsn,rsnk->rsk", weights, flat_b[picked]).reshape(r, s, *shape)
-        draws.append((mean_iou(sum_a, protocol, subset) - mean_iou(sum_b, protocol, subset)).mean(1))
+        mious = []
+        for g in flat:
+            n = g[0].shape[1]
+            scans = rng.integers(0, n, (r, s, n))  # each drawn seed's scans, with replacement
+            offset = (np.arange(r * s) * n).reshape(r, s, 1)
+            weights = np.bincount((scans + offset).ravel(), minlength=r * s * n).reshape(r, s, n).astype(np.float64)
+            sums = [np.einsum("rsn,rsnk->rsk", weights, a[picked]).reshape(r, s, *shape) for a in g]
+            mious.append([mean_iou(m, protocol, subset) for m in sums])
+        draws.append(statistic(mious).mean(1))
     draws = np.concatenate(draws)
-    low, high = np.percentile(draws, [2.5, 97.5])
-    return Difference(100 * point, 100 * float(low), 100 * float(high), float(np.mean(draws > 0)), tuple(common))
+    low, high = np.nanpercentile(draws, [2.5, 97.5])
+    return Difference(scale * point, scale * float(low), scale * float(high), float(np.mean(draws > 0)), tuple(seeds))

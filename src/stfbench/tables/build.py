@@ -9,6 +9,15 @@ such; where a published row's per-class IoUs do not average to its stated mIoU (
 rounding, 0.1), the table says so. The LaTeX output bolds the best and underlines the second-best
 measured mean of each column, as the paper does.
 
+Below the measured block, a *reference* block (issue #12), never a baseline for a difference: the
+baseline's in-domain scores (the source's held-out scans, clear), its clear-target scores (the STF-like
+streets before the weather: what separates the sensor-and-world gap from the weather's) and the
+study's reference rows (the Oracle, trained on the STF-like train split with its labels). Tables I and
+IV add a *resilience* block: per row the three mIoUs and the ratios target / in-domain and target /
+clear target, with paired intervals against the baseline (:func:`stfbench.stats.resilience`); the
+weather table adds each weather's *drop* from the clear target over the same streets
+(:func:`stfbench.stats.weather_drop`).
+
 Every record of a table must share one schedule and one data fingerprint (the protocol's identical
 schedules); a table over mixed records is refused. A record that cannot be read fails the table, naming
 the file and why, unless ``skip_unreadable`` (then it is left out and listed under the table); records
@@ -28,7 +37,7 @@ from ..errors import StfbenchError
 from ..metrics import ALL
 from ..records import read_record, seed_records, variant_folder
 from ..registry import Registry
-from ..stats import Cell, Difference, Runs, paired_difference
+from ..stats import Cell, Difference, Runs, paired_difference, paired_resilience_difference, resilience, weather_drop
 from ..studies import STUDIES, Study
 from ..taxonomy import CLASS_NAMES, SHORT_NAMES, WEATHER_LABELS, WEATHERS
 
@@ -70,6 +79,28 @@ class Line:
 
 
 @dataclass
+class Resilience:
+    """One row's resilience (:func:`stfbench.stats.resilience`): mIoUs of the three parts, the ratios, and
+    their paired differences against the baseline (None for the baseline itself)."""
+
+    label: str
+    in_domain: Cell
+    clear: Cell
+    target: Cell
+    vs_in_domain: Cell
+    vs_clear: Cell
+    diff_in_domain: Difference | None
+    diff_clear: Difference | None
+
+
+#: The reference parts of the baseline's records shown in the reference block, with their row labels.
+REFERENCE_PARTS = (
+    ("in_domain", "In-domain: {baseline} on the held-out source scans (clear)"),
+    ("clear_target", "Clear target: {baseline} on the same STF-like streets before the weather"),
+)
+
+
+@dataclass
 class Table:
     name: str
     title: str
@@ -84,6 +115,9 @@ class Table:
     notes: list[str] = field(default_factory=list)  # left-out records, mixed environments: said under the table
     ordering: list[tuple[str, str, Difference]] = field(default_factory=list)  # (higher, lower, higher - lower)
     miou_column: bool = True  # False where the columns are mIoUs themselves (by weather)
+    references: list[Line] = field(default_factory=list)  # reference block: no differences (module docstring)
+    resilience: list[Resilience] = field(default_factory=list)
+    drops: list[Line] = field(default_factory=list)  # weather table: each weather's drop from the clear target
 
     @property
     def baseline(self) -> str:
@@ -108,6 +142,19 @@ def _variant(row) -> str:
     return variant_name(get_method(row.method), method_params(row.method, dict(row.sets)))
 
 
+def _row_runs(row, study: Study, runs_dir: Path, preset: str, bad: list[str]) -> Runs | None:
+    variant = _variant(row)
+    records = {}
+    for path in seed_records(variant_folder(runs_dir, row.source or study.source, study.target, preset, variant)):
+        try:
+            record = read_record(path)
+        except StfbenchError as err:
+            bad.append(str(err))
+            continue
+        records[int(record["config"]["seed"])] = record
+    return Runs(row.label, variant, records) if records else None
+
+
 def load_runs(
     study: Study, runs_dir: Path, preset: str, skip_unreadable: bool = False
 ) -> tuple[list[Runs], list[str], list[str]]:
@@ -117,16 +164,8 @@ def load_runs(
     base = variant_folder(runs_dir, study.source, study.target, preset, "")
     found, missing, bad = [], [], []
     for row in study.rows:
-        variant = _variant(row)
-        records = {}
-        for path in seed_records(variant_folder(runs_dir, study.source, study.target, preset, variant)):
-            try:
-                record = read_record(path)
-            except StfbenchError as err:
-                bad.append(str(err))
-                continue
-            records[int(record["config"]["seed"])] = record
-        (found.append(Runs(row.label, variant, records)) if records else missing.append(row.label))
+        runs = _row_runs(row, study, runs_dir, preset, bad)
+        (found.append(runs) if runs else missing.append(row.label))
     if bad and not skip_unreadable:
         raise StfbenchError(
             f"{len(bad)} run record(s) of study {study.name} cannot be read: " + "; ".join(bad[:5])
@@ -158,12 +197,29 @@ def environment_notes(runs: list[Runs]) -> list[str]:
     return [f"Records made in different environments: {'; '.join(parts)}."] if parts else []
 
 
-def _same_schedule(runs: list[Runs], where: Path) -> None:
+def load_references(study: Study, runs_dir: Path, preset: str, rows: list[Runs]) -> tuple[list[Runs], list[str]]:
+    """The study's reference rows that have records (each on the study's schedule and target, trained on
+    its own source), and the labels of those that have none. Unreadable records are an error."""
+    found, missing, bad = [], [], []
+    for row in study.references:
+        runs = _row_runs(row, study, runs_dir, preset, bad)
+        (found.append(runs) if runs else missing.append(row.label))
+    if bad:
+        raise StfbenchError(f"reference record(s) of study {study.name} cannot be read: " + "; ".join(bad[:5]))
+    for r in found:
+        _same_schedule([*rows, r], variant_folder(runs_dir, study.source, study.target, preset, ""), source=False)
+    return found, missing
+
+
+def _same_schedule(runs: list[Runs], where: Path, source: bool = True) -> None:
+    """Refuse records of different schedules, backbones or data (``source=False``: the source's data may
+    differ, as a reference row's does)."""
     keys = {}
     for r in runs:
         for seed, record in r.records.items():
             cfg = record["config"]
-            keys[(r.variant, seed)] = json.dumps([cfg["schedule"], cfg["data"], cfg["backbone"]], sort_keys=True)
+            data = cfg["data"] if source else {k: v for k, v in cfg["data"].items() if k != "source"}
+            keys[(r.variant, seed)] = json.dumps([cfg["schedule"], data, cfg["backbone"]], sort_keys=True)
     if len(set(keys.values())) > 1:
         first = next(iter(keys.values()))
         odd = sorted(f"{v} seed {s}" for (v, s), k in keys.items() if k != first)
@@ -193,35 +249,73 @@ def build(
                 f"run `nox -s {name}` or `stfbench study {study.name} --preset {preset}` first"
             )
         base = next((r for r in runs if r.label == study.baseline), None)
+        refs, refs_missing = load_references(study, runs_dir, preset, runs)
+        if refs_missing:
+            notes.append(f"Reference rows not run yet: {', '.join(refs_missing)}.")
         if kind.by_weather:
-            tables.append(_weather_table(kind.name, study, runs, base, missing, notes, preset, protocol, reps))
+            tables.append(_weather_table(kind.name, study, runs, base, refs, missing, notes, preset, protocol, reps))
             continue
         lines = []
         for r in runs:
             diff = None if base is None or r is base else paired_difference(r, base, ALL, protocol, reps)
-            iou = r.class_iou(ALL, protocol)
-            lines.append(Line(r.label, r.variant, {c: iou[c] for c in study.columns}, r.miou(ALL, protocol), diff))
+            lines.append(_class_line(r.label, r, study, protocol, diff=diff))
+        references = [_class_line(label.format(baseline=base.label), base, study, protocol, part)
+                      for part, label in REFERENCE_PARTS if base is not None and base.has(ALL, part)]  # fmt: skip
+        references += [_class_line(r.label, r, study, protocol) for r in refs]
         headers = tuple(_SHORT[c] for c in study.columns)
         by_label = {r.label: r for r in runs}
         pairs = pairwise(study.ordering)  # adjacent rows of the paper's ranking
         ordering = [(hi, lo, paired_difference(by_label[hi], by_label[lo], ALL, protocol, reps))
                     for hi, lo in pairs if hi in by_label and lo in by_label]  # fmt: skip
         tables.append(Table(study.name, study.title, study.columns, headers, lines, study, preset, protocol,
-                            paper=_paper(study), missing=missing, notes=notes, ordering=ordering))  # fmt: skip
+                            paper=_paper(study), missing=missing, notes=notes, ordering=ordering,
+                            references=references, resilience=_resilience(runs, base, protocol, reps)))  # fmt: skip
     return tables
 
 
-def _weather_table(name, study, runs, base, missing, notes, preset, protocol, reps) -> Table:
+def _class_line(label: str, r: Runs, study: Study, protocol: str, part: str = "target", diff=None) -> Line:
+    iou = r.class_iou(ALL, protocol, part)
+    return Line(label, r.variant, {c: iou[c] for c in study.columns}, r.miou(ALL, protocol, part), diff)
+
+
+def _resilience(runs: list[Runs], base: Runs | None, protocol: str, reps: int) -> list[Resilience]:
+    """The resilience block (module docstring); empty where no record has the in-domain part."""
+    if not any(r.has(ALL, "in_domain") for r in runs):
+        return []
+    out = []
+    for r in runs:
+        paired = base is not None and r is not base
+
+        def diff(reference: str, r=r, paired=paired) -> Difference | None:
+            if not paired or not (r.has(ALL, reference) and base.has(ALL, reference)):
+                return None
+            return paired_resilience_difference(r, base, reference, protocol, reps)
+
+        out.append(Resilience(
+            r.label, r.miou(ALL, protocol, "in_domain"), r.miou(ALL, protocol, "clear_target"), r.miou(ALL, protocol),
+            resilience(r, "in_domain", protocol), resilience(r, "clear_target", protocol),
+            diff("in_domain"), diff("clear_target"),
+        ))  # fmt: skip
+    return out
+
+
+def _weather_table(name, study, runs, base, refs, missing, notes, preset, protocol, reps) -> Table:
     columns = (*WEATHERS, ALL)
-    lines = []
+    lines, drops = [], []
     for r in runs:
         cells = {w: r.miou(w, protocol) for w in columns}
         marks = {} if base is None or r is base else {w: paired_difference(r, base, w, protocol, reps) for w in columns}
         lines.append(Line(r.label, r.variant, cells, cells[ALL], marks.get(ALL), marks))
+        drop = {w: weather_drop(r, w, protocol, reps) for w in columns}
+        if drop[ALL][0].n:  # the run has a clear target (a weather without scans shows none)
+            drop_marks = {w: d for w, (_, d) in drop.items() if d is not None}
+            drops.append(Line(r.label, r.variant, {w: c for w, (c, _) in drop.items()}, drop[ALL][0], None, drop_marks))
+    references = [Line(r.label, r.variant, {w: r.miou(w, protocol) for w in columns}, r.miou(ALL, protocol), None)
+                  for r in refs]  # fmt: skip
     title = "mIoU by weather: " + study.title.split(" (")[0]
     headers = tuple(WEATHER_LABELS.get(w, w) for w in columns)
     return Table(name, title, columns, headers, lines, study, preset, protocol, missing=missing, notes=notes,
-                 miou_column=False)  # fmt: skip
+                 miou_column=False, references=references, drops=drops)  # fmt: skip
 
 
 def _paper(study: Study) -> dict[str, Any] | None:

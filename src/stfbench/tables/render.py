@@ -15,7 +15,7 @@ from ..errors import StfbenchError
 from ..formats import write_bytes_atomic
 from ..metrics import ALL
 from ..stats import Cell, Difference
-from .build import _SHORT, Table, paper_notes
+from .build import _SHORT, Resilience, Table, paper_notes
 
 FORMATS = ("markdown", "latex", "csv", "json")
 
@@ -73,12 +73,70 @@ def markdown(tables: list[Table], reported: bool = True) -> str:
         if t.missing:
             out.append(f"\nNot run yet: {', '.join(t.missing)}.")
         out += [f"\n{note}" for note in t.notes]
+        if t.references:
+            refs = [[ln.label, *[_pm(ln.cells[c]) for c in t.columns], *([_pm(ln.miou)] if t.miou_column else [])]
+                    for ln in t.references]  # fmt: skip
+            out.append(f"\n*{REFERENCE_NOTE}*\n")
+            out.append(tabulate(refs, headers=head[: len(refs[0])], tablefmt="github", disable_numparse=True))
+        if t.drops:
+            drops = [[ln.label, *[_pm(ln.cells[c]) + _interval(ln.marks.get(c)) for c in t.columns]] for ln in t.drops]
+            out.append(f"\n*{DROP_NOTE}*\n")
+            out.append(tabulate(drops, headers=head[: len(drops[0])], tablefmt="github", disable_numparse=True))
+        if t.resilience:
+            out.append(f"\n*{resilience_note(t)}*\n")
+            out.append(tabulate([_resilience_row(r) for r in t.resilience], headers=RESILIENCE_HEAD,
+                                tablefmt="github", disable_numparse=True))  # fmt: skip
         if t.ordering:
             out.append("\n" + ordering_text(t))
         if t.paper and reported:
             out.append("\n" + _paper_markdown(t))
         out.append("")
     return "\n".join(out).rstrip() + "\n"
+
+
+REFERENCE_NOTE = ("Reference rows, not source-only comparisons: no difference is measured against them "
+                  "(mean ± sd over seeds)")  # fmt: skip
+DROP_NOTE = ("Each weather's drop from the clear target: the weather's mIoU minus the clear target's over the "
+             "same streets, in points (mean ± sd over seeds [95 % bootstrap interval over seeds and "
+             "streets])")  # fmt: skip
+RESILIENCE_HEAD = ("method", "in-domain mIoU", "clear-target mIoU", "target mIoU", "target / in-domain",
+                   "Δ [95% CI]", "target / clear", "Δ [95% CI]")  # fmt: skip
+
+
+def resilience_note(t: Table) -> str:
+    return (
+        "Resilience: per seed, the target mIoU over the in-domain mIoU (the source's held-out scans) and over "
+        "the clear-target mIoU (the same STF-like streets before the weather), mean ± sd over seeds; Δ: the "
+        f"paired difference of the ratio against {t.baseline} with its 95 % hierarchical bootstrap interval. "
+        "A method that only learns the source better keeps the baseline's ratios; one that resists the "
+        "weather raises them"
+    )
+
+
+def _ratio(cell: Cell) -> str:
+    if not cell.n:
+        return "-"
+    return f"{cell.mean:.3f}" if math.isnan(cell.sd) else f"{cell.mean:.3f} ± {cell.sd:.3f}"
+
+
+def _ratio_diff(d: Difference | None, baseline: bool) -> str:
+    if d is None:
+        return "baseline" if baseline else "-"
+    if math.isnan(d.mean):
+        return "-"
+    mark = (" ▲" if d.low > 0 else " ▼") if d.significant else ""
+    return f"{d.mean:+.3f} [{d.low:+.3f}, {d.high:+.3f}]{mark}"
+
+
+def _resilience_row(r: Resilience) -> list[str]:
+    baseline = r.diff_in_domain is None and r.diff_clear is None
+    return [r.label, _pm(r.in_domain), _pm(r.clear), _pm(r.target),
+            _ratio(r.vs_in_domain), _ratio_diff(r.diff_in_domain, baseline),
+            _ratio(r.vs_clear), _ratio_diff(r.diff_clear, baseline)]  # fmt: skip
+
+
+def _interval(d: Difference | None) -> str:
+    return "" if d is None or math.isnan(d.mean) else f" [{d.low:+.1f}, {d.high:+.1f}]"
 
 
 def ordering_verdict(t: Table) -> str:
@@ -151,6 +209,13 @@ def latex(tables: list[Table]) -> str:
             d = line.diff
             delta = "--" if d is None else f"{d.mean:+.2f} [{d.low:+.2f}, {d.high:+.2f}]" + ("$^*$" * d.significant)
             body.append(" & ".join([_tex(line.label), *cells, delta]) + r" \\")
+        refs = []
+        if t.references:
+            refs.append(r"\midrule")
+            refs.append(rf"\multicolumn{{{len(cols) + 2}}}{{l}}{{\emph{{{_tex(REFERENCE_NOTE)}}}}} \\")
+            for line in t.references:
+                vals = [line.miou if c == "mIoU" else line.cells[c] for c in cols]
+                refs.append(" & ".join([_tex(line.label), *[_tex_cell(v) for v in vals], ""]) + r" \\")
         paper = []
         if t.paper:
             paper.append(r"\midrule")
@@ -175,6 +240,7 @@ def latex(tables: list[Table]) -> str:
                     heads + r" \\",
                     r"\midrule",
                     *body,
+                    *refs,
                     *(paper if t.paper and t.paper["columns"] == list(t.columns) else []),
                     r"\bottomrule",
                     r"\end{tabular}",
@@ -183,7 +249,30 @@ def latex(tables: list[Table]) -> str:
                 ]
             )
         )
+        if t.drops:
+            rows = [[ln.label, *[_pm(ln.cells[c]) + _interval(ln.marks.get(c)) for c in t.columns]] for ln in t.drops]
+            out.append(_tex_block(DROP_NOTE, ["Method", *t.headers], rows))
+        if t.resilience:
+            out.append(
+                _tex_block(resilience_note(t), list(RESILIENCE_HEAD), [_resilience_row(r) for r in t.resilience])
+            )
     return "\n\n".join(out) + "\n"
+
+
+def _tex_cell(cell: Cell) -> str:
+    if not cell.n:
+        return "-"
+    return f"{cell.mean:.1f}" + (rf"{{\scriptsize$\pm${cell.sd:.1f}}}" if cell.n > 1 else "")
+
+
+def _tex_block(caption: str, head: list[str], rows: list[list[str]]) -> str:
+    """A plain booktabs table of text cells (the reference blocks beside a main table)."""
+    lines = [r"\begin{table*}[t]", r"\centering", rf"\caption{{{_tex(caption)}}}",
+             rf"\begin{{tabular}}{{l{'c' * (len(head) - 1)}}}", r"\toprule",
+             " & ".join(_tex(h) for h in head) + r" \\", r"\midrule",
+             *[" & ".join(_tex(c) for c in row) + r" \\" for row in rows],
+             r"\bottomrule", r"\end{tabular}", r"\end{table*}"]  # fmt: skip
+    return "\n".join(lines)
 
 
 def _tex(s: str) -> str:
@@ -254,6 +343,37 @@ def as_json(tables: list[Table]) -> dict[str, Any]:
                     }
                     for ln in t.lines
                 ],
+                "reference": [
+                    {
+                        "label": ln.label,
+                        "variant": ln.variant,
+                        "cells": {c: cell(v) for c, v in ln.cells.items()},
+                        "miou": cell(ln.miou),
+                    }
+                    for ln in t.references
+                ],
+                "weather_drops": [
+                    {
+                        "label": ln.label,
+                        "variant": ln.variant,
+                        "cells": {c: cell(v) for c, v in ln.cells.items()},
+                        "intervals": {c: diff(d) for c, d in ln.marks.items()},
+                    }
+                    for ln in t.drops
+                ],
+                "resilience": [
+                    {
+                        "label": r.label,
+                        "in_domain": cell(r.in_domain),
+                        "clear_target": cell(r.clear),
+                        "target": cell(r.target),
+                        "target_over_in_domain": cell(r.vs_in_domain),
+                        "target_over_clear_target": cell(r.vs_clear),
+                        "difference_in_domain": diff(r.diff_in_domain),
+                        "difference_clear_target": diff(r.diff_clear),
+                    }
+                    for r in t.resilience
+                ],
                 "paper_ordering": {
                     "verdict": ordering_verdict(t),
                     "pairs": [{"higher": hi, "lower": lo, "difference": diff(d)} for hi, lo, d in t.ordering],
@@ -312,10 +432,32 @@ def csv_text(tables: list[Table]) -> str:
                         ),
                     ]
                 )
+        for ln in t.references:
+            for c, v in [*ln.cells.items(), *([("mIoU", ln.miou)] if t.miou_column else [])]:
+                w.writerow([t.name, "reference", ln.label, ln.variant, c, *_cell_csv(v), "", "", "", ""])
+        for ln in t.drops:
+            for c, v in ln.cells.items():
+                d = ln.marks.get(c)
+                interval = ["", "", "", ""] if d is None else [_num(d.mean), _num(d.low), _num(d.high), ""]
+                w.writerow([t.name, "weather_drop", ln.label, ln.variant, c, *_cell_csv(v), *interval])
+        for r in t.resilience:
+            for c, v, d in (
+                ("in_domain_miou", r.in_domain, None),
+                ("clear_target_miou", r.clear, None),
+                ("target_miou", r.target, None),
+                ("target_over_in_domain", r.vs_in_domain, r.diff_in_domain),
+                ("target_over_clear_target", r.vs_clear, r.diff_clear),
+            ):
+                diff = ["", "", "", ""] if d is None else [_num(x) for x in (d.mean, d.low, d.high, d.p_improvement)]
+                w.writerow([t.name, "resilience", r.label, "", c, *_cell_csv(v), *diff])
         for r in (t.paper or {}).get("rows", []):
             for c, v in [*r["iou"].items(), ("mIoU", r["miou"])]:
                 w.writerow([t.name, "reported_by_paper", r["label"], "", c, v, "", "", "", "", "", "", "", ""])
     return buf.getvalue()
+
+
+def _cell_csv(v: Cell) -> list:
+    return [_num(v.mean), _num(v.sd), v.n, ";".join(f"{x:.4f}" for x in v.values), ";".join(map(str, v.seeds))]
 
 
 def _num(x: float) -> str:
