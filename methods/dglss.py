@@ -40,7 +40,7 @@ from scipy.spatial import cKDTree
 from torch import nn
 
 from stfbench.config import param
-from stfbench.geometry import project
+from stfbench.geometry import beam_rows
 from stfbench.methods import METHODS, Method
 from stfbench.scan import Scan
 from stfbench.taxonomy import IGNORE, NUM_CLASSES
@@ -59,7 +59,7 @@ class Params:
 
 def sparser_view(scan: Scan, rng: np.random.Generator, low: float, high: float, rows: int = 64) -> np.ndarray:
     """Indices of the points on ``K ~ U{floor(low rows) .. floor(high rows)}`` rings kept at random."""
-    ring = project(scan.xyz, rows, 8).row
+    ring = beam_rows(scan.xyz, rows)
     k = int(rng.integers(int(low * rows), max(int(low * rows), int(high * rows)) + 1))
     kept = rng.choice(rows, size=min(k, rows), replace=False)
     return np.flatnonzero(np.isin(ring, kept))

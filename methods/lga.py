@@ -222,7 +222,8 @@ class LGA(Method):
         if not p.drop:  # the adapter only reweights the SJ branch by vulnerability
             s = torch.from_numpy(np.concatenate([geometry(sc, p).s for sc in step.scans]))
             l_after = weighted_ce(out, labels, weights, 1.0 + p.kappa * s.to(step.device))
-            return {"before": l_before, "after": p.alpha * l_after, "entropy": p.eta * mean_entropy(out)}
+            return {"before": l_before + step.lovasz_term(out, labels), "after": p.alpha * l_after,
+                    "entropy": p.eta * mean_entropy(out)}  # fmt: skip
 
         def choose(b, scan, ent, loss):
             cues = geometry(scan, p)
@@ -256,8 +257,9 @@ class LGA(Method):
                 # reaches the adapter on a GPU, and is the identity on the CPU
                 td.append(F.smooth_l1_loss(self.dqn.q(state.cpu()[None])[0, ratio], target))  # trains the adapter
                 self._transitions.append((state.detach().cpu().numpy(), ratio, reward, nxt.cpu().numpy()))
-        return {"before": l_before, "after": p.alpha * l_after, "entropy": p.eta * l_ent,
-                "adapter": torch.stack(td).mean()}  # fmt: skip
+        l_after = l_after + step.lovasz_term(branch.out, branch.labels)  # the recipe's term, if any (Step)
+        return {"before": l_before + step.lovasz_term(out, labels), "after": p.alpha * l_after,
+                "entropy": p.eta * l_ent, "adapter": torch.stack(td).mean()}  # fmt: skip
 
     def after_step(self, step, losses):
         if self.dqn is not None:

@@ -9,7 +9,7 @@ stated anywhere we could read (its baselines are not in its released code). Our 
 
 * The two "domains" are two views of each training scan: the scan itself and PointDR's randomized view
   (:func:`stfbench.augment.pointdr_view`), the augmentation PointDR's own comparison is built on.
-* ``H`` are the backbone's last decoder features of ``samples`` supervised points drawn at random from
+* ``H`` are the backbone's last decoder features of ``samples`` labelled, supervised points drawn at random from
   each view of the batch; the kernel is the mixture of Gaussians ``k(x, y) = sum_g exp(-g ||x - y||^2)``,
   ``g`` in 1e-3 .. 1e3 (DomainBed's MMD baseline), and the biased estimator
   ``MMD^2 = mean k(x, x') + mean k(y, y') - 2 mean k(x, y)`` (zero for equal samples).
@@ -66,7 +66,7 @@ class MMD(Method):
         out_s, out_v = step.forward(), step.forward(views)
         y_s, y_v = step.labels(), step.labels(views)
         n = self.params.samples
-        h_s = out_s.features[sample_rows(out_s.features, out_s.train_mask, n, step.rng)]
+        h_s = out_s.features[sample_rows(out_s.features, out_s.train_mask & (y_s != IGNORE), n, step.rng)]
         h_v = out_v.features[sample_rows(out_v.features, out_v.train_mask & (y_v != IGNORE), n, step.rng)]
         return {"ce": step.cross_entropy(out_s, y_s), "ce_view": step.cross_entropy(out_v, y_v),
                 "mmd": self.params.weight * mmd2(h_s, h_v)}  # fmt: skip

@@ -14,7 +14,7 @@ per-beam aggregates. Every choice below is ours, documented so it can be changed
   intensities scaled by U(0.5, 1) (fog and rain attenuate returns). Dropping and jittering keep every
   surviving point's beam, so the two views' beams correspond.
 * Beams: the row of the point in a 64-row range image of the clean scan (the HDL-64's vertical field of
-  view, +3 to -25 degrees, as :func:`stfbench.geometry.project`), since SemanticKITTI stores no ring.
+  view, +3 to -25 degrees, as :func:`stfbench.geometry.beam_rows`), since SemanticKITTI stores no ring.
 * Superclasses (:data:`SUPERCLASSES`): vehicle (car, truck, other-vehicle), two-wheeler (bicycle,
   motorcycle), human (person, bicyclist, motorcyclist), flat (road, parking, sidewalk, other-ground),
   construction (building, fence), nature (vegetation, trunk, terrain), object (pole, traffic-sign): the
@@ -39,7 +39,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from stfbench.config import param
-from stfbench.geometry import project
+from stfbench.geometry import beam_rows
 from stfbench.methods import METHODS, Method
 from stfbench.scan import Scan
 from stfbench.taxonomy import CLASS_NAMES, IGNORE, NUM_CLASSES
@@ -68,11 +68,6 @@ class Params:
     momentum: float = param(0.99, "superclass prototype momentum", ge=0, le=1)
     keep_min: float = param(0.7, "corruption: least share of points kept", gt=0, le=1)
     jitter: float = param(0.02, "corruption: position noise sd, m", ge=0)
-
-
-def beams(xyz: np.ndarray, rows: int = 64) -> np.ndarray:
-    """The beam of each point: its row in a ``rows``-row range image (HDL-64 field of view)."""
-    return project(xyz, rows, 8).row
 
 
 def corrupt(scan: Scan, rng: np.random.Generator, keep_min: float, jitter: float) -> tuple[Scan, np.ndarray]:
@@ -142,7 +137,7 @@ class NTN(Method):
         for b, scan in enumerate(step.scans):
             view, keep = corrupt(scan, step.rng, p.keep_min, p.jitter)
             self.log("drop_share", 1.0 - len(keep) / len(scan) if len(scan) else 0.0)
-            beam = beams(scan.xyz, rows) + b * rows
+            beam = beam_rows(scan.xyz, rows) + b * rows
             corrupted.append(view)
             beam_clean.append(beam)
             beam_corrupt.append(beam[keep])

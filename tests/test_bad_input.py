@@ -59,7 +59,7 @@ def world(tmp_path_factory) -> World:
     root = tmp_path_factory.mktemp("bad-input")
     mp.setenv("STFBENCH_CACHE", str(root / "cache"))
     mp.setitem(presets.PRESETS, "tiny", TINY)
-    kitti = write_semantickitti(root / "kitti", 5, 0, val_scans=1)
+    kitti = write_semantickitti(root / "kitti", 5, 0, splits={"train": 4, "val": 1})
     stf = write_semanticstf(root / "stf", 4, 0, splits={"train": 0, "val": 4, "test": 0})
     runs, ck = root / "runs", root / "ck"
     args = ["run", "--method", "source_only", "--seeds", "0", "--preset", "tiny", "--source", f"semantickitti:{kitti}",

@@ -272,7 +272,7 @@ def test_target_labels_are_read_only_by_the_final_evaluation(tmp_path, tiny, mon
 def test_the_unlabelled_view_refuses_labels(tmp_path, tiny):
     from stfbench.engine.data import open_target, parse_spec
 
-    guarded, _, _ = open_target(parse_spec("synthetic-stf", "target"), tiny)
+    guarded = open_target(parse_spec("synthetic-stf", "target"), tiny)
     view = guarded.unlabelled()
     scan = view[0]
     assert scan.labels is None and scan.raw_labels is None and scan.weather is not None
@@ -355,7 +355,7 @@ def test_another_thread_count_is_refused_where_a_record_exists(tmp_path, tiny):
 
 
 def test_file_digests_are_cached_until_a_file_changes(tmp_path, monkeypatch):
-    import stfbench.engine.data as data
+    import stfbench.engine.digests as data
 
     monkeypatch.setenv("STFBENCH_CACHE", str(tmp_path / "cache"))
     target = _target_copy(tmp_path)
@@ -529,7 +529,7 @@ def test_a_target_without_labels_cannot_be_evaluated(tmp_path, tiny):
     shutil.copytree(root, unlabelled)
     for f in (unlabelled / "val" / "labels").glob("*.label"):
         f.unlink()
-    guarded, _, _ = open_target(parse_spec(f"semanticstf:{unlabelled}", "target"), tiny)
+    guarded = open_target(parse_spec(f"semanticstf:{unlabelled}", "target"), tiny)
     with pytest.raises(StfbenchError, match="label file is missing|has no labels"):
         guarded.release()[0]
 
@@ -582,6 +582,37 @@ def test_the_recipe_reaches_every_method_through_the_step(tmp_path, tiny, monkey
     )
 
 
+def test_lovasz_softmax_of_confident_predictions_is_the_mean_jaccard_loss_of_the_present_classes():
+    from stfbench.methods import lovasz_softmax
+
+    labels = torch.tensor([0, 0, 0, 1, 1, 2, 2, 2])
+    pred = torch.tensor([0, 0, 1, 1, 1, 2, 0, 2])
+    logits = 50.0 * torch.nn.functional.one_hot(pred, 19).float()  # probabilities 0 or 1
+    iou = [(2 / 4), (2 / 3), (2 / 3)]  # classes 0, 1, 2: |pred & label| / |pred | label|
+    assert float(lovasz_softmax(logits, labels)) == pytest.approx(np.mean([1 - v for v in iou]), abs=1e-5)
+    assert float(lovasz_softmax(50.0 * torch.nn.functional.one_hot(labels, 19).float(), labels)) < 1e-6
+    logits = torch.zeros(8, 19, requires_grad=True)
+    lovasz_softmax(logits, labels).backward()
+    assert (logits.grad[torch.arange(8), labels] < 0).all()  # it raises each point's true class
+
+
+def test_the_recipes_lovasz_term_joins_every_base_loss():
+    from stfbench.backbones import Output
+    from stfbench.methods import Step, lovasz_softmax
+    from stfbench.taxonomy import IGNORE
+
+    g = torch.Generator().manual_seed(2)
+    logits, labels = torch.randn(300, 19, generator=g), torch.randint(0, 19, (300,), generator=g)
+    labels[:10] = IGNORE
+    out = Output(logits, None, torch.ones(300, dtype=torch.bool), torch.tensor([0, 300]))
+    step = Step(None, [], 0, 1, np.random.default_rng(0), torch.device("cpu"), [], "none", False, 0.5)
+    term = 0.5 * lovasz_softmax(logits[10:], labels[10:])
+    assert float(step.lovasz_term(out, labels)) == pytest.approx(float(term))
+    plain = replace(step, lovasz=0.0)
+    assert float(step.cross_entropy(out, labels)) == pytest.approx(float(plain.cross_entropy(out, labels) + term))
+    assert plain.lovasz_term(out, labels) == 0.0
+
+
 def test_bfloat16_autocast_reruns_bit_identically(tmp_path, monkeypatch):
     bf16 = replace(TINY, name="tiny-bf16", autocast=True, class_weighting="inverse_sqrt", optimizer="adamw",
                    lr=0.002, lr_schedule="onecycle")  # fmt: skip
@@ -590,7 +621,7 @@ def test_bfloat16_autocast_reruns_bit_identically(tmp_path, monkeypatch):
     _, second = only(run(request(tmp_path / "b", preset="tiny-bf16")))
     assert first["confusion"] == second["confusion"] and first["training"]["curve"] == second["training"]["curve"]
     assert first["config"]["schedule"]["autocast"] is True
-    for change in ({"autocast": False}, {"class_weighting": "none"}):  # the engine hands both to the step
+    for change in ({"autocast": False}, {"class_weighting": "none"}, {"lovasz": 1.0}):  # the engine hands all three
         monkeypatch.setitem(presets.PRESETS, "tiny-bf16", replace(bf16, **change))
         _, other = only(run(request(tmp_path / str(change), preset="tiny-bf16")))
         assert other["training"]["curve"] != first["training"]["curve"], change

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from stfbench.geometry import project
+from stfbench.geometry import beam_rows, project
 
 
 def test_forward_is_the_middle_column_and_yaw_runs_clockwise():
@@ -69,3 +69,8 @@ def test_voxel_groups_refuse_an_extent_that_overflows_the_key():
     xyz = np.array([[0.0, 0.0, 0.0], [1e7, 1e7, 1e7]])
     with pytest.raises(StfbenchError, match="64-bit key"):
         voxel_groups(xyz, 0.01)
+
+
+def test_beam_rows_are_the_projections_rows():
+    xyz = np.random.default_rng(0).normal(0, 10, (500, 3)).astype(np.float32)
+    assert np.array_equal(beam_rows(xyz, 32), project(xyz, 32, 8).row)

@@ -497,13 +497,13 @@ def test_dglss_keeps_whole_rings_and_its_consistencies_vanish_for_identical_view
     import torch
     from stfbench_methods.dglss import class_correlation, scc, sifc, sparser_view
 
-    from stfbench.geometry import project
+    from stfbench.geometry import beam_rows
     from stfbench.synth.worlds import simulate
 
     scan = simulate("semantickitti", 2, 0)[0]
     scan = Scan(scan.points, np.zeros(len(scan.points), np.uint8))
     keep = sparser_view(scan, np.random.default_rng(0), 0.3, 0.7)
-    ring = project(scan.xyz, 64, 8).row
+    ring = beam_rows(scan.xyz, 64)
     kept = set(ring[keep])
     assert 19 <= len(kept) <= 44 and not set(ring[np.setdiff1d(np.arange(len(ring)), keep)]) & kept  # whole rings
     g = torch.Generator().manual_seed(0)

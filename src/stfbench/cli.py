@@ -376,6 +376,7 @@ def build_parser() -> argparse.ArgumentParser:
         "semantickitti": "KITTI-like clear-weather source (sequences 00 train, 08 val)",
         "synlidar": "SynLiDAR-like simulated source",
         "semanticstf": "STF-like adverse-weather target (train/val/test with weather lists)",
+        "semanticstf-clear": "the STF-like val streets before the weather (the clear target), as SemanticKITTI",
     }
     for domain, text in helps.items():
         p = synth.add_parser(domain, help=text)

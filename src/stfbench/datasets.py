@@ -65,6 +65,7 @@ class LidarDataset(Sequence[Scan]):
     SPLITS: ClassVar[Iterable[str]]
     #: the kind of its embedded synthetic twin (``--source`` / ``--target`` without a path)
     synthetic: ClassVar[str]
+    twin_writer: ClassVar[str]  # the twin's writer in synth.worlds.WRITERS (also a `stfbench synth` domain)
     train_split: ClassVar[str] = "train"  # what --source trains on
     heldout_split: ClassVar[str | None] = "val"  # the source's held-out scans (in-domain scores), if any
     eval_split: ClassVar[str] = "val"  # what --target and `stfbench eval` evaluate by default
@@ -76,12 +77,17 @@ class LidarDataset(Sequence[Scan]):
         self.label_map: LabelMap = get_label_map(label_map)
         #: Problems of the tree's structure; non-empty only with ``strict=False`` (``data check``).
         self.problems: list[DataError] = problems
-        if strict and problems:
-            more = f" (and {len(problems) - 1} more problems: run `stfbench data check`)" if len(problems) > 1 else ""
-            raise DataError(problems[0].path, problems[0].problem + more)
-        if strict and not entries:
-            raise DataError(self.root, f"no {self.format} scans found for {self._selection()}")
         self.entries: tuple[Entry, ...] = tuple(entries)
+        if strict:
+            self._raise_problems()
+            if not entries:
+                raise DataError(self.root, f"no {self.format} scans found for {self._selection()}")
+
+    def _raise_problems(self) -> None:
+        if self.problems:
+            first, n = self.problems[0], len(self.problems)
+            more = f" (and {n - 1} more problems: run `stfbench data check`)" if n > 1 else ""
+            raise DataError(first.path, first.problem + more)
 
     def _selection(self) -> str:
         return "this selection"
@@ -111,14 +117,19 @@ class LidarDataset(Sequence[Scan]):
     def open_if_present(cls, root: str | Path, split: str | None) -> LidarDataset | None:
         """Split ``split``, or None where the tree holds none of its scans (a split with scans that cannot
         be read is still an error)."""
-        if split is None or not cls.open(root, split, strict=False).entries:
+        data = None if split is None else cls.open(root, split, strict=False)
+        if data is None or not data.entries:
             return None
-        return cls.open(root, split)
+        data._raise_problems()
+        return data
 
     @classmethod
     def write_synthetic(cls, out: Path, counts: Mapping[str, int], progress: Callable | None = None) -> None:
-        """Write the synthetic twin at ``out`` with ``counts[split]`` scans in each split (seed 0)."""
-        raise NotImplementedError
+        """Write the synthetic twin at ``out`` with ``counts[split]`` scans in each split (seed 0), with
+        the writer of :data:`stfbench.synth.worlds.WRITERS` named by ``twin_writer``."""
+        from .synth.worlds import WRITERS
+
+        WRITERS[cls.twin_writer](out, sum(counts.values()), 0, splits=counts, force=True, progress=progress)
 
     def __len__(self) -> int:
         return len(self.entries)
@@ -213,6 +224,7 @@ class SemanticKITTI(LidarDataset):
     format = "semantickitti"
     default_label_map = "semantickitti"
     synthetic = "synthetic-kitti"
+    twin_writer = "semantickitti"
     SPLITS: ClassVar[Mapping[str, tuple[str, ...]]] = {
         "train": ("00", "01", "02", "03", "04", "05", "06", "07", "09", "10"),
         "val": ("08",),
@@ -261,13 +273,6 @@ class SemanticKITTI(LidarDataset):
         instance = None if words is None else (words >> np.uint32(16)).astype(np.uint16)
         return Scan(points, self._labels(raw), raw, instance=instance, scan_id=entry.scan_id)
 
-    @classmethod
-    def write_synthetic(cls, out: Path, counts: Mapping[str, int], progress: Callable | None = None) -> None:
-        from .synth.worlds import write_semantickitti
-
-        n_val = counts.get("val", 0)
-        write_semantickitti(out, counts.get("train", 0) + n_val, 0, val_scans=n_val, force=True, progress=progress)
-
     @staticmethod
     def write(root: str | Path, scan: Scan) -> None:
         """Write ``scan`` (id ``"XX/NNNNNN"``) as SemanticKITTI files; labels only if it has raw labels."""
@@ -291,6 +296,7 @@ class SemanticSTF(LidarDataset):
     format = "semanticstf"
     default_label_map = "semanticstf"
     synthetic = "synthetic-stf"
+    twin_writer = "semanticstf"
     clear_twin = "synthetic-stf-clear"
     heldout_split = None  # trained on (the Oracle), its val split is the evaluation itself
     channels = 5
@@ -397,12 +403,6 @@ class SemanticSTF(LidarDataset):
         ring = points[:, 4].astype(np.uint8)
         return Scan(xyzi, self._labels(raw), raw, ring=ring, weather=entry.weather, scan_id=entry.scan_id)
 
-    @classmethod
-    def write_synthetic(cls, out: Path, counts: Mapping[str, int], progress: Callable | None = None) -> None:
-        from .synth.worlds import write_semanticstf
-
-        write_semanticstf(out, sum(counts.values()), 0, splits=counts, force=True, progress=progress)
-
     @staticmethod
     def write(root: str | Path, scan: Scan) -> None:
         """Write ``scan`` (id ``"<split>/<stem>"``): intensity x 255 rounded, ring as 5th channel."""
@@ -437,13 +437,8 @@ class STFClear(SemanticKITTI):
 
     format = "stf-clear"
     synthetic = "synthetic-stf-clear"
+    twin_writer = "semanticstf-clear"
     heldout_split = None
-
-    @classmethod
-    def write_synthetic(cls, out: Path, counts: Mapping[str, int], progress: Callable | None = None) -> None:
-        from .synth.worlds import write_stf_clear
-
-        write_stf_clear(out, counts.get("val", 0), 0, force=True, progress=progress)
 
 
 def _minmax(i: np.ndarray) -> np.ndarray:
@@ -471,6 +466,7 @@ class SynLiDAR(LidarDataset):
     format = "synlidar"
     default_label_map = "synlidar"
     synthetic = "synthetic-synlidar"
+    twin_writer = "synlidar"
     SPLITS: ClassVar[Mapping[str, tuple[str, ...]]] = {
         "train": tuple(f"{s:02d}" for s in range(50)),
         "val": tuple(f"{s:02d}" for s in range(50, 100)),
@@ -537,13 +533,6 @@ class SynLiDAR(LidarDataset):
         raw = None if words is None else words & np.uint32(0xFFFF)
         points[:, 3] = SYNLIDAR_INTENSITY[self.intensity](points[:, 3])
         return Scan(points, self._labels(raw), raw, scan_id=entry.scan_id)
-
-    @classmethod
-    def write_synthetic(cls, out: Path, counts: Mapping[str, int], progress: Callable | None = None) -> None:
-        from .synth.worlds import write_synlidar
-
-        n_val = counts.get("val", 0)
-        write_synlidar(out, counts.get("train", 0) + n_val, 0, val_scans=n_val, force=True, progress=progress)
 
     @staticmethod
     def write(root: str | Path, scan: Scan) -> None:

@@ -37,6 +37,21 @@ class Projection:
         return owned
 
 
+def _rows(xyz: np.ndarray, r: np.ndarray, height: int, fov_up: float, fov_down: float) -> np.ndarray:
+    up, down = np.radians(fov_up), np.radians(fov_down)
+    pitch = np.arcsin(np.clip(xyz[:, 2] / np.maximum(r, 1e-9), -1.0, 1.0))
+    return np.clip(np.floor((1.0 - (pitch + abs(down)) / (abs(up) + abs(down))) * height), 0, height - 1).astype(
+        np.int64
+    )
+
+
+def beam_rows(xyz: np.ndarray, rows: int = 64, fov_up: float = 3.0, fov_down: float = -25.0) -> np.ndarray:
+    """The row of each point in :func:`project`'s image of ``rows`` rows: its elevation bin, the laser
+    ring of a sensor with ``rows`` evenly spaced beams over the FOV (for scans that store no ring)."""
+    xyz = np.asarray(xyz, dtype=np.float32)
+    return _rows(xyz, np.sqrt(np.einsum("ij,ij->i", xyz, xyz)), rows, fov_up, fov_down)
+
+
 def project(xyz: np.ndarray, height: int = 64, width: int = 2048, fov_up: float = 3.0, fov_down: float = -25.0):
     """Spherical projection of ``xyz`` (N, 3) onto a ``height x width`` image (degrees for the FOV).
 
@@ -45,12 +60,9 @@ def project(xyz: np.ndarray, height: int = 64, width: int = 2048, fov_up: float 
     """
     xyz = np.asarray(xyz, dtype=np.float32)
     r = np.sqrt(np.einsum("ij,ij->i", xyz, xyz))
-    up, down = np.radians(fov_up), np.radians(fov_down)
-    fov = abs(up) + abs(down)
     yaw = -np.arctan2(xyz[:, 1], xyz[:, 0])
-    pitch = np.arcsin(np.clip(xyz[:, 2] / np.maximum(r, 1e-9), -1.0, 1.0))
     col = np.clip(np.floor(0.5 * (yaw / np.pi + 1.0) * width), 0, width - 1).astype(np.int64)
-    row = np.clip(np.floor((1.0 - (pitch + abs(down)) / fov) * height), 0, height - 1).astype(np.int64)
+    row = _rows(xyz, r, height, fov_up, fov_down)
     pixel = row * width + col
     nearest = np.full(height * width, np.inf, dtype=np.float32)
     np.minimum.at(nearest, pixel, r)

@@ -76,11 +76,43 @@ def class_weights(labels: torch.Tensor) -> torch.Tensor:
     return w / w[present].mean() if present.any() else torch.ones(NUM_CLASSES, device=labels.device)
 
 
+def lovasz_softmax(logits: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
+    """The Lovász-softmax loss (Berman, Rannen Triki and Blaschko, CVPR 2018, eq. 12 and Algorithm 1): the
+    Lovász extension of the Jaccard loss of each class present in ``labels``, averaged over those classes,
+    for ``logits`` (N, C) of labelled points.
+
+    For class c, with ``m_i = |[y_i = c] - p_i(c)|`` sorted decreasingly (``pi``), the extension is
+    ``sum_k m_pi(k) g_k`` with ``g_k = J_k - J_(k-1)``, ``J_k = 1 - (G - F_k) / (G + k - F_k)``, ``G`` the
+    class's points and ``F_k`` those among the ``k`` largest errors: the Jaccard loss of predicting c on
+    exactly the ``k`` points with the largest errors. SalsaNext and CENet add it to the weighted
+    cross-entropy to raise the IoU of the rare classes, which the cross-entropy leaves to the frequent ones.
+    """
+    if not len(labels):
+        return logits.sum() * 0.0
+    probs = logits.float().softmax(1)
+    present = torch.unique(labels)  # sorted
+    fg = (labels[None, :] == present[:, None]).float()  # (P, N): one row per class present
+    errors = (fg - probs.t()[present]).abs()
+    if errors.device.type == "cpu":  # numpy's argsort is several times faster than torch's sort here
+        order = torch.from_numpy(np.argsort(-errors.detach().numpy(), axis=1))
+    else:
+        order = errors.detach().argsort(1, descending=True)
+    errors, fg = errors.gather(1, order), fg.gather(1, order)  # the gradient flows through the sorted errors
+    g = fg.sum(1, keepdim=True)
+    cum = fg.cumsum(1)
+    ranks = torch.arange(1, fg.shape[1] + 1, device=fg.device, dtype=torch.float32)
+    jaccard = 1.0 - (g - cum) / (g + ranks - cum)
+    grad = torch.cat([jaccard[:, :1], jaccard[:, 1:] - jaccard[:, :-1]], 1)
+    return (errors * grad).sum(1).mean()
+
+
 @dataclass
 class Step:
-    """One training iteration, as a method sees it. ``class_weighting`` and ``autocast`` are the preset's
-    recipe (the same for every method): the base loss of :meth:`cross_entropy`, and whether the backbone
-    runs under bfloat16 autocast (its outputs come back in float32)."""
+    """One training iteration, as a method sees it. ``class_weighting``, ``lovasz`` and ``autocast`` are the
+    preset's recipe (the same for every method): the base loss of :meth:`cross_entropy` (class weights, and
+    the weight of a Lovász-softmax term, :meth:`lovasz_term`), and whether the backbone runs under bfloat16
+    autocast (its outputs come back in float32). A method whose loss is not built on :meth:`cross_entropy`
+    adds :meth:`lovasz_term` to each of its supervised terms itself (``lga``)."""
 
     backbone: Backbone
     scans: list[Scan]  # the augmented source batch, labelled
@@ -91,6 +123,7 @@ class Step:
     source: Sequence[Scan]  # the labelled training source
     class_weighting: str = "none"  # "none" or "inverse_sqrt" (class_weights of each batch)
     autocast: bool = False
+    lovasz: float = 0.0  # weight of the Lovász-softmax term of the base loss (0: none)
 
     def forward(self, scans: Sequence[Scan] | None = None, backbone: Backbone | None = None) -> Output:
         """Run the backbone (in training mode) on ``scans`` (default: this step's batch); ``backbone``: another
@@ -121,23 +154,31 @@ class Step:
         weights (``class_weighting``: none, or :func:`class_weights` of the supervised labels) unless
         ``weight`` is given."""
         labels = self.labels() if labels is None else labels
-        if weight is None and self.class_weighting == "inverse_sqrt":
-            mask = out.train_mask & (labels != IGNORE)
-            weight = class_weights(labels[mask]) if mask.any() else None
-        return cross_entropy(out, labels, weight, point_weight)
+        weight = "batch" if weight is None and self.class_weighting == "inverse_sqrt" else weight
+        ce = cross_entropy(out, labels, weight, point_weight)
+        return ce + self.lovasz_term(out, labels) if self.lovasz else ce
+
+    def lovasz_term(self, out: Output, labels: torch.Tensor) -> torch.Tensor | float:
+        """``lovasz`` times :func:`lovasz_softmax` over the supervised, labelled points of ``out`` (0.0 where
+        the recipe has none)."""
+        if not self.lovasz:
+            return 0.0
+        mask = out.train_mask & (labels != IGNORE)
+        return self.lovasz * lovasz_softmax(out.logits[mask], labels[mask])
 
 
 def cross_entropy(
     out: Output,
     labels: torch.Tensor,
-    weight: torch.Tensor | None = None,
+    weight: torch.Tensor | Literal["batch"] | None = None,
     point_weight: torch.Tensor | None = None,
     mean: Literal["weights", "points"] = "weights",
 ) -> torch.Tensor:
     """Cross-entropy over the points the backbone supervises (``out.train_mask``) that have a label; the one
     loss every method's terms are built from.
 
-    ``weight`` are class weights, ``point_weight`` multiplies each point's loss. ``mean="weights"``
+    ``weight`` are class weights (``"batch"``: :func:`class_weights` of the supervised labels),
+    ``point_weight`` multiplies each point's loss. ``mean="weights"``
     (torch's convention): ``sum_i w_i CE_i / sum_i w_i`` with ``w_i`` the product of the two (so the weights
     only move emphasis between points). ``mean="points"``: ``(1 / N) sum_i w_i CE_i`` over the N supervised
     points, as the reproduced paper's eqs 4-5 write it (so scaling the weights scales the loss).
@@ -145,6 +186,8 @@ def cross_entropy(
     mask = out.train_mask & (labels != IGNORE)
     if not mask.any():
         return out.logits.sum() * 0.0
+    if isinstance(weight, str):
+        weight = class_weights(labels[mask])
     if mean == "points":
         ce = F.cross_entropy(out.logits[mask], labels[mask], reduction="none")
         w = (1.0 if weight is None else weight[labels[mask]]) * (1.0 if point_weight is None else point_weight[mask])

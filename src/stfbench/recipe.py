@@ -72,6 +72,12 @@ CANDIDATES: dict[str, Candidate] = {
         Candidate("sgd-weighted-bf16-w16-1000", "weighted, bf16, width 16, 1000 iterations (the cosine ends there)",
                   {"class_weighting": "inverse_sqrt", "autocast": True, "backbone_params": {"channels": 16},
                    "iterations": 1000}),
+        Candidate("sgd-weighted-bf16-w16-1000-knn", "as w16-1000, scored with RangeNet++'s KNN post-processing",
+                  {"class_weighting": "inverse_sqrt", "autocast": True, "iterations": 1000,
+                   "backbone_params": {"channels": 16, "knn": True}}),
+        Candidate("sgd-weighted-lovasz-bf16-w16-1000", "as w16-1000, + Lovász-softmax (weight 1: SalsaNext, CENet)",
+                  {"class_weighting": "inverse_sqrt", "autocast": True, "lovasz": 1.0,
+                   "backbone_params": {"channels": 16}, "iterations": 1000}),
         Candidate("sgd-weighted-bf16-w12", "weighted, bf16, base width 12",
                   {"class_weighting": "inverse_sqrt", "autocast": True, "backbone_params": {"channels": 12}}),
     )
@@ -108,12 +114,12 @@ def measure(
     configure_torch(1, "cpu")
     backbone_params = as_dict(coerce(get_backbone(preset.backbone).Config, preset.backbone_params, "backbone"))
     source = open_source(parse_spec("synthetic-kitti", "source"), preset)
-    guarded, _, target_fp = open_target(parse_spec("synthetic-stf", "target"), preset)
+    guarded = open_target(parse_spec("synthetic-stf", "target"), preset)
     config = {
         "method": "source_only", "params": {}, "variant": "source_only", "seed": seed, "preset": preset.name,
         "schedule": preset.schedule(), "backbone": preset.backbone, "backbone_params": backbone_params,
         "source": "synthetic-kitti", "target": "synthetic-stf", "threads": 1, "device": "cpu",
-        "data": {"source": source.train.fingerprint() + source.val.fingerprint(), "target": target_fp},
+        "data": {"source": source.train.fingerprint() + source.val.fingerprint(), "target": guarded.fingerprint()},
     }  # fmt: skip
     t0 = time.perf_counter()
 

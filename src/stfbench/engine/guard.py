@@ -6,7 +6,7 @@ A :class:`GuardedTarget` owns the target dataset. Training and model selection g
 evaluation calls :meth:`GuardedTarget.release`, which the engine does once, after training and after
 the checkpoint that is evaluated has been fixed; only the released view reads labels. There is no
 other way to the target's labels through the engine. One thing touches the label files before
-training, as opaque bytes: the run's data fingerprint (``engine.data.fingerprint``) hashes them, so that
+training, as opaque bytes: the run's data fingerprint (:meth:`GuardedTarget.fingerprint`) hashes them, so that
 a relabelled tree is another configuration; the digest only names the record and checkpoint, and no
 random stream or training input derives from it.
 """
@@ -19,6 +19,7 @@ from dataclasses import replace
 from ..datasets import Entry, LidarDataset
 from ..errors import StfbenchError
 from ..scan import Scan
+from .digests import fingerprint
 
 
 class ProtocolError(StfbenchError):
@@ -81,6 +82,10 @@ class GuardedTarget:
 
     def unlabelled(self) -> UnlabelledTarget:
         return UnlabelledTarget(self._dataset, self._indices)
+
+    def fingerprint(self) -> str:
+        """The digest of the target's files, labels as opaque bytes (module docstring)."""
+        return fingerprint(self._dataset, self._indices)
 
     @property
     def released(self) -> bool:

@@ -57,6 +57,7 @@ class Preset:
     lr_schedule: Literal["cosine", "onecycle"] = "cosine"
     class_weighting: Literal["none", "inverse_sqrt"] = "none"  # the base loss of every method (Step)
     autocast: bool = False  # bfloat16 autocast of the backbone in training (CPUs with AMX-BF16)
+    lovasz: float = 0.0  # weight of a Lovász-softmax term added to the base loss of every method (Step)
     backbone: str = "rangeunet"
     backbone_params: Mapping[str, Any] = field(default_factory=dict)
     augmentation: BaseAugmentation = BaseAugmentation()

@@ -150,7 +150,7 @@ def _execute(job: Job, request: Request, world: World, progress) -> dict[str, An
     t0 = time.perf_counter()
     source = open_source(parse_spec(request.source, "source"), preset)
     target_spec, split = parse_spec(request.target, "target"), job.config.get("target_split")
-    guarded, _, _ = open_target(target_spec, preset, split=split)
+    guarded = open_target(target_spec, preset, split=split)
     clear = open_clear_target(target_spec, preset, split=split)
     data_s = time.perf_counter() - t0
 
@@ -175,7 +175,7 @@ def _execute(job: Job, request: Request, world: World, progress) -> dict[str, An
     result = evaluate(model, target, device, world, progress=eval_progress)
     clear_target = None
     if clear is not None:  # the same streets before the weather: the weather's own drop is measured from it
-        ct = evaluate(model, clear[0].release(), device, world)
+        ct = evaluate(model, clear.release(), device, world)
         clear_target = {"scans": len(ct.per_scan), "miou": ct.confusion.all.score("semantickitti").miou,
                         "confusion": ct.confusion.all.to_list(), "per_scan": ct.per_scan}  # fmt: skip
     record = {
@@ -211,9 +211,9 @@ def prepare_data(request: Request, preset: Preset, source: DataSpec, target: Dat
     """Generate (or find) the data once, before any job runs; returns the fingerprints."""
     src = open_source(source, preset, progress)
     fps = src.train.fingerprint() + (src.val.fingerprint() if src.val is not None else "")
-    _, _, target_fp = open_target(target, preset, progress, split=request.split)
+    target_fp = open_target(target, preset, progress, split=request.split).fingerprint()
     clear = open_clear_target(target, preset, progress, split=request.split)
-    return fps, target_fp + ("" if clear is None else clear[1])
+    return fps, target_fp + ("" if clear is None else clear.fingerprint())
 
 
 def _worker(job: Job, request: Request) -> dict[str, Any]:
@@ -369,7 +369,7 @@ def evaluate_checkpoint(
         from dataclasses import replace
 
         preset = replace(preset, target_scans=scans)
-    guarded, _, _ = open_target(parse_spec(target_spec, "target"), preset, split=split)
+    guarded = open_target(parse_spec(target_spec, "target"), preset, split=split)
     target = guarded.release()
     keep = None
     if export is not None:

@@ -205,7 +205,7 @@ def train(
                                         base.flip) for s, k in zip(scans, mine, strict=True)]  # fmt: skip
             torch.manual_seed(streams.torch_seed("step", it))
             step = Step(backbone, scans, it, total, streams.generator("method", it), device, source,
-                        preset.class_weighting, preset.autocast)  # fmt: skip
+                        preset.class_weighting, preset.autocast, preset.lovasz)  # fmt: skip
             for g in optimizer.param_groups:
                 g["lr"] = preset.learning_rate(it, total)
             losses = method.training_step(step)

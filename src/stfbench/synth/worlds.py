@@ -146,17 +146,27 @@ def _sensor(domain: str, name: str | None) -> Sensor:
     return get_sensor(name or DOMAINS[domain][0])
 
 
+def _split_sizes(scans: int, splits: Mapping[str, int] | None, default: Mapping[str, int]) -> dict[str, int]:
+    """``splits`` (or ``default``) checked: counts of the default's splits, adding up to ``scans``."""
+    sizes = dict(default if splits is None else splits)
+    bad = set(sizes) - set(default)
+    if bad or any(not isinstance(v, int) or v < 0 for v in sizes.values()) or sum(sizes.values()) != scans:
+        raise StfbenchError(
+            f"split sizes {dict(sizes)} must be non-negative {'/'.join(default)} counts adding up to {scans}"
+        )
+    return {split: sizes.get(split, 0) for split in default}
+
+
 def write_semantickitti(
-    out: str | Path, scans: int, seed: int = 0, *, val_scans: int | None = None, sensor: str | None = None,
-    force: bool = False, progress: Progress = None,
+    out: str | Path, scans: int, seed: int = 0, *, splits: Mapping[str, int] | None = None,
+    sensor: str | None = None, force: bool = False, progress: Progress = None,
 ) -> Path:  # fmt: skip
-    """A KITTI-like SemanticKITTI tree: ``scans`` scans, the last ``val_scans`` (default: a fifth, at least
-    one if two or more) in the val sequence 08."""
+    """A KITTI-like SemanticKITTI tree: ``scans`` scans, the last ``splits["val"]`` (default: a fifth, at
+    least one if two or more) in the val sequence 08."""
     _check_count(scans)
     dev = _sensor("semantickitti", sensor)
-    n_val = (max(1, scans // 5) if scans >= 2 else 0) if val_scans is None else val_scans
-    if not 0 <= n_val <= scans:
-        raise StfbenchError(f"val_scans must lie in 0..{scans}, got {n_val}")
+    n_val = max(1, scans // 5) if scans >= 2 else 0
+    n_val = _split_sizes(scans, splits, {"train": scans - n_val, "val": n_val})["val"]
     with _Tree(out, force) as tmp:
         for k in range(scans):
             split, seq, frame = ("val", "08", k - (scans - n_val)) if k >= scans - n_val else ("train", "00", k)
@@ -169,14 +179,15 @@ def write_semantickitti(
 
 
 def write_synlidar(
-    out: str | Path, scans: int, seed: int = 0, *, val_scans: int = 0, sensor: str | None = None,
-    force: bool = False, progress: Progress = None,
+    out: str | Path, scans: int, seed: int = 0, *, splits: Mapping[str, int] | None = None,
+    sensor: str | None = None, force: bool = False, progress: Progress = None,
 ) -> Path:  # fmt: skip
-    """A SynLiDAR-like tree: sequences of 100 scans with SynLiDAR raw ids from 00; the last ``val_scans``
-    (held out) in sequences from 50 (SynLiDAR's own sequences are 00-12)."""
+    """A SynLiDAR-like tree: sequences of 100 scans with SynLiDAR raw ids from 00; the last
+    ``splits["val"]`` (held out; default none) in sequences from 50 (SynLiDAR's own are 00-12)."""
     _check_count(scans)
-    if not 0 <= val_scans <= min(scans, 5000):
-        raise StfbenchError(f"val_scans must lie in 0..{min(scans, 5000)}, got {val_scans}")
+    val_scans = _split_sizes(scans, splits, {"train": scans, "val": 0})["val"]
+    if val_scans > 5000:
+        raise StfbenchError(f"at most 5000 held-out SynLiDAR-like scans (sequences 50-99), got {val_scans}")
     dev = _sensor("synlidar", sensor)
     with _Tree(out, force) as tmp:
         for k in range(scans):
@@ -192,16 +203,10 @@ def write_synlidar(
 def stf_splits(scans: int, sizes: Mapping[str, int] | None = None) -> list[tuple[str, int]]:
     """``(split, index within split)`` of each scan: val first, then test, then train; by default half
     (rounded up) val and a quarter each test and train, or the given split ``sizes``."""
-    if sizes is None:
-        n_val = (scans + 1) // 2
-        sizes = {"val": n_val, "test": (scans - n_val + 1) // 2}
-        sizes["train"] = scans - sizes["val"] - sizes["test"]
-    bad = set(sizes) - set(SemanticSTF.SPLITS)
-    if bad or any(v < 0 for v in sizes.values()) or sum(sizes.values()) != scans:
-        raise StfbenchError(
-            f"split sizes {dict(sizes)} must be non-negative train/val/test counts adding up to {scans}"
-        )
-    return [(split, j) for split in ("val", "test", "train") for j in range(sizes.get(split, 0))]
+    n_val = (scans + 1) // 2
+    n_test = (scans - n_val + 1) // 2
+    sizes = _split_sizes(scans, sizes, {"val": n_val, "test": n_test, "train": scans - n_val - n_test})
+    return [(split, j) for split, n in sizes.items() for j in range(n)]
 
 
 def write_semanticstf(
@@ -246,14 +251,15 @@ def write_semanticstf(
 
 
 def write_stf_clear(
-    out: str | Path, scans: int, seed: int = 0, *, sensor: str | None = None, force: bool = False,
-    progress: Progress = None,
+    out: str | Path, scans: int, seed: int = 0, *, splits: Mapping[str, int] | None = None,
+    sensor: str | None = None, force: bool = False, progress: Progress = None,
 ) -> Path:  # fmt: skip
     """The *clear target*: the first ``scans`` scans of the STF-like val split exactly as the sensor saw
     them before the weather (the same streams, so scan ``j`` is the same street, with the same points
     where the weather left them), as a SemanticKITTI tree (``sequences/08``, SemanticKITTI raw ids):
     what separates the sensor-and-world gap from the weather gap."""
     _check_count(scans)
+    _split_sizes(scans, splits, {"val": scans})
     dev = _sensor("semanticstf", sensor)
     with _Tree(out, force) as tmp:
         for j in range(scans):
@@ -269,6 +275,7 @@ WRITERS: Mapping[str, Callable[..., Path]] = {
     "semantickitti": write_semantickitti,
     "synlidar": write_synlidar,
     "semanticstf": write_semanticstf,
+    "semanticstf-clear": write_stf_clear,
 }
 
 

@@ -1,0 +1,88 @@
+"""What names a run's data: a digest of the contents of every file it reads, cached per file."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from collections.abc import Sequence
+from pathlib import Path
+
+from ..datasets import LidarDataset
+from ..errors import DataError, StfbenchError
+from ..paths import cache_root
+
+
+def fingerprint(dataset: LidarDataset, indices: Sequence[int]) -> str:
+    """A digest of the *contents* of every file a run reads (points and labels), in the run's order.
+
+    A tree whose labels were rewritten in place, with the same sizes, gets another fingerprint, so a
+    record made on the old tree is never reused for the new one. Each file's SHA-256 is cached by
+    path, size, inode and modification times (:class:`_DigestCache`), so only new or changed files are
+    read. Target label files are hashed here as opaque bytes, before training: the digest only keys the
+    record (no random stream derives from it) and they are never decoded before the final evaluation.
+    """
+    h = hashlib.sha256(dataset.format.encode())
+    with _DigestCache() as cache:
+        for i in indices:
+            e = dataset.entries[i]
+            h.update(e.scan_id.encode())
+            for p in (e.points, e.labels):
+                if p is not None:
+                    h.update(f"{p.name}:{cache.digest(p)};".encode())
+    return h.hexdigest()[:16]
+
+
+class _DigestCache:
+    """SHA-256 digests of files, kept in ``<cache>/digests.json`` keyed by what changes with a file's bytes.
+
+    The key is (size, inode, mtime_ns, ctime_ns): a rewrite in place changes the modification times
+    even when the size stays. An unwritable cache folder just means no caching.
+    """
+
+    def __init__(self) -> None:
+        self.path = cache_root() / "digests.json"
+        self.entries: dict[str, list] = {}
+        self.dirty = False
+
+    def __enter__(self) -> _DigestCache:
+        try:
+            self.entries = json.loads(self.path.read_text())
+        except (OSError, ValueError):
+            self.entries = {}
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self.dirty and exc[0] is None:
+            from ..formats import write_bytes_atomic
+
+            try:
+                write_bytes_atomic(self.path, json.dumps(self.entries).encode())
+            except StfbenchError:
+                pass  # a cache that cannot be written costs time, not correctness
+
+    def digest(self, path: Path) -> str:
+        try:
+            st = path.stat()
+            if not path.is_file():
+                raise IsADirectoryError(21, "not a regular file")
+            key = [st.st_size, st.st_ino, st.st_mtime_ns, st.st_ctime_ns]
+            name = str(path.resolve())
+            cached = self.entries.get(name)
+            if cached is not None and cached[:4] == key:
+                return cached[4]
+            with open(path, "rb") as f:
+                value = _sha256(f)
+        except FileNotFoundError:
+            return "missing"  # reported, with the file's name, when the run reads it
+        except OSError as err:
+            raise DataError(path, f"cannot read: {err.strerror or err}") from None
+        self.entries[name] = [*key, value]
+        self.dirty = True
+        return value
+
+
+def _sha256(f) -> str:
+    h = hashlib.sha256()
+    for block in iter(lambda: f.read(1 << 20), b""):
+        h.update(block)
+    return h.hexdigest()
