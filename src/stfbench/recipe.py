@@ -78,6 +78,9 @@ CANDIDATES: dict[str, Candidate] = {
         Candidate("sgd-weighted-lovasz-bf16-w16-1000", "as w16-1000, + Lovász-softmax (weight 1: SalsaNext, CENet)",
                   {"class_weighting": "inverse_sqrt", "autocast": True, "lovasz": 1.0,
                    "backbone_params": {"channels": 16}, "iterations": 1000}),
+        Candidate("sgd-weighted-lovasz-bf16-w16-1000-knn", "as w16-1000, + Lovász-softmax, scored with KNN",
+                  {"class_weighting": "inverse_sqrt", "autocast": True, "lovasz": 1.0, "iterations": 1000,
+                   "backbone_params": {"channels": 16, "knn": True}}),
         Candidate("sgd-weighted-bf16-w12", "weighted, bf16, base width 12",
                   {"class_weighting": "inverse_sqrt", "autocast": True, "backbone_params": {"channels": 12}}),
     )
