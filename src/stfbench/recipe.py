@@ -81,6 +81,9 @@ CANDIDATES: dict[str, Candidate] = {
         Candidate("sgd-weighted-lovasz-bf16-w16-1000-knn", "as w16-1000, + Lovász-softmax, scored with KNN",
                   {"class_weighting": "inverse_sqrt", "autocast": True, "lovasz": 1.0, "iterations": 1000,
                    "backbone_params": {"channels": 16, "knn": True}}),
+        Candidate("sgd-weighted-lovasz-bf16-w16-800-knn", "as w16-1000-lovasz-knn, 800 iterations",
+                  {"class_weighting": "inverse_sqrt", "autocast": True, "lovasz": 1.0, "iterations": 800,
+                   "backbone_params": {"channels": 16, "knn": True}}),
         Candidate("sgd-weighted-bf16-w12", "weighted, bf16, base width 12",
                   {"class_weighting": "inverse_sqrt", "autocast": True, "backbone_params": {"channels": 12}}),
     )
