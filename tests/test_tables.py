@@ -419,9 +419,14 @@ def test_study_runs_what_is_missing_then_writes_tables_and_figures(tmp_path, mon
     assert "Reported by the paper" in (tmp_path / "results/tables/tiny/compare.md").read_text()
     oracle = tmp_path / "runs/synthetic-stf-to-synthetic-stf/tiny/source_only"  # the reference row's runs
     assert sorted(p.name for p in oracle.glob("seed*.json")) == ["seed0.json", "seed1.json"]
+    assert (tmp_path / "runs/synthetic-kitti-to-synthetic-stf/tiny+plain-ce/lga/seed1.json").is_file()
+    assert (
+        "Table I rows under the papers' plain cross-entropy"
+        in (tmp_path / "results/tables/tiny/compare.md").read_text()
+    )
     assert main(args) == 0  # the second time every record is reused
-    compare = STUDIES["compare"]
-    assert capsys.readouterr().out.count("reused ") == 2 * (len(compare.rows) + len(compare.references))
+    runs = sum(len(STUDIES[s].rows) + len(STUDIES[s].references) for s in ("compare", "plain_ce"))
+    assert capsys.readouterr().out.count("reused ") == 2 * runs
 
 
 def test_the_analysis_layer_imports_without_torch():

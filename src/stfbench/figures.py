@@ -71,7 +71,7 @@ def study_figures(tables: Mapping[str, list[Table]], out_dir: Path) -> list[Path
             if name == "weather":
                 out.append(weather_bars(t, Path(out_dir) / "weather_miou.png"))
             elif name in ("compare", "synlidar"):
-                out.append(class_bars(t, Path(out_dir) / f"{name}_classes.png"))
+                out.append(class_bars(t, Path(out_dir) / f"{t.name}_classes.png"))  # compare, plain_ce, synlidar
             else:
                 out.append(
                     _bars(

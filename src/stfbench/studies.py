@@ -8,20 +8,29 @@ study          rows                                        source               
 ``wk``         ``lidarweather``, ``lga`` W x K             synthetic KITTI-like          Table II
 ``components`` ``lidarweather``, ``lga`` C / L / Drop       synthetic KITTI-like          Table III
 ``synlidar``   as ``compare``                              synthetic SynLiDAR-like       Table IV
+``plain_ce``   ``source_only``, ``lidarweather``, ``lga``  synthetic KITTI-like          (Table I rows)
 =============  ==========================================  ============================  ===============
+
+``plain_ce`` reruns three rows of Table I under the papers' plain cross-entropy (the preset with
+:data:`PLAIN_CE`'s changes, records under ``<preset>+plain-ce``): where the recipe's base loss is class
+weighted, lga's own class weights (its eq. 4) would otherwise be neither credited twice nor hidden
+(issue #12).
 
 The target is always the STF-like val split. ``compare`` and ``synlidar`` measure differences against
 ``source_only``, the ablations against ``lidarweather`` (the pipeline the adapter is added to). Table
 III has no row with all three components off; its seven rows are the ones below, and
 :mod:`stfbench_methods.lga` defines what each combination computes. ``components`` adds one
 diagnostic row the paper does not have: lga's loss (class weights and entropy term, eqs. 4-7) on
-the SJ branch with no cues (``kappa=0``) and no drop, which separates the loss from the adapter.
+the SJ branch with no cues (``kappa=0``) and no drop, which separates the loss from the adapter; and two
+rows whose drop removes a share that can matter (issue #12: the paper's one 1 m cell per scan removes
+well under 1 % of the points): LiDARWeather with 8 m cells, and lga dropping 8 regions of 8 m.
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from typing import Any
 
 from .registry import Registry
 from .taxonomy import CLASS_NAMES
@@ -46,7 +55,7 @@ class Study:
     fixed_rows: tuple[Row, ...] | None  # None: one row per registered method (:func:`every_method`)
     baseline: str  # label of the row differences are measured against
     columns: tuple[str, ...]  # class names shown per row (mIoU always averages all 19)
-    paper: str  # the file under results/paper/
+    paper: str | None  # the file under results/paper/ with the published rows, if any
     target: str = "synthetic-stf"
     ordering: tuple[str, ...] = ()  # row labels in the order the paper's numbers rank them, best first
     #: the seeds ``stfbench study`` runs when none are given: those of the committed cpu study (five for
@@ -55,10 +64,18 @@ class Study:
     seeds: tuple[int, ...] = (0, 1, 2, 3, 4)
     #: reference rows, run with the study and shown apart, never a baseline for a difference (issue #12)
     references: tuple[Row, ...] = ()
+    #: ``(suffix, preset fields)``: a recipe change for every row (records under ``<preset>+<suffix>``)
+    schedule: tuple[str, Mapping[str, Any]] | None = None
 
     @property
     def rows(self) -> tuple[Row, ...]:
         return every_method() if self.fixed_rows is None else self.fixed_rows
+
+    def preset(self, base: str) -> str:
+        """The preset this study's runs use when the study is run with ``base``."""
+        from .engine.presets import derived
+
+        return base if self.schedule is None else derived(base, *self.schedule)
 
 
 def every_method() -> tuple[Row, ...]:
@@ -71,6 +88,9 @@ def every_method() -> tuple[Row, ...]:
 
 #: Trained on the STF-like train split with its labels: not source-only (the paper's Table I has one).
 ORACLE = Row("Oracle (STF-like train split, labelled)", "source_only", paper="Oracle", source="synthetic-stf")
+
+#: The papers' loss: cross-entropy without class weights or a Lovász term (the study ``plain_ce``).
+PLAIN_CE = ("plain-ce", {"class_weighting": "none", "lovasz": 0.0})
 
 #: The ordering the paper's Tables I and IV report (39.2 > 35.8 > 25.7 > 24.4; 22.1 > 19.6 > 15.2 > 15.0).
 ORDERING = ("Ours (lga)", "LiDARWeather", "Dropout", "Source-only")
@@ -101,10 +121,15 @@ STUDIES: Registry[Study] = Registry.of(
             Row("SJ + lga's loss only (not in the paper)", "lga", {"drop": "false", "kappa": "0"}),
             _cld(True, False, False), _cld(False, True, False), _cld(True, True, False),
             _cld(True, False, True), _cld(False, True, True), _cld(False, False, True), _cld(True, True, True),
+            Row("LiDARWeather, 8 m regions (not in the paper)", "lidarweather", {"region": "8"}),
+            Row("C ✓ L ✓ Drop ✓, 8 regions of 8 m (not in the paper)", "lga", {"drops": "8", "region": "8"}),
         ), "LiDARWeather", THINGS6, "table3", seeds=(0, 1, 2)),
         Study("synlidar", "Synthetic SynLiDAR-like -> STF-like (Table IV layout)", "synthetic-synlidar",
               None, "Source-only", CLASS_NAMES, "table4", ordering=ORDERING, seeds=(0, 1, 2),
               references=(ORACLE,)),
+        Study("plain_ce", "Table I rows under the papers' plain cross-entropy", "synthetic-kitti", (
+            Row("Source-only", "source_only"), Row("LiDARWeather", "lidarweather"), Row("Ours (lga)", "lga"),
+        ), "Source-only", CLASS_NAMES, None, seeds=(0, 1, 2), schedule=PLAIN_CE),
     )
 )  # fmt: skip
 
@@ -130,5 +155,6 @@ def requests(study: Study, preset: str, seeds: list[int] | None, **options) -> l
     by_source: dict[str, list[tuple[str, dict[str, str]]]] = {}
     for r in (*study.rows, *study.references):
         by_source.setdefault(r.source or study.source, []).append((r.method, dict(r.sets)))
-    return [Request(methods=[], variants=variants, seeds=list(seeds or study.seeds), preset=preset, source=source,
-                    target=study.target, **options) for source, variants in by_source.items()]  # fmt: skip
+    preset, seeds = study.preset(preset), list(seeds or study.seeds)
+    return [Request(methods=[], variants=variants, seeds=seeds, preset=preset, source=source, target=study.target,
+                    **options) for source, variants in by_source.items()]  # fmt: skip

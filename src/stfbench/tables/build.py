@@ -60,7 +60,7 @@ class TableKind:
 TABLES: Registry[TableKind] = Registry.of(
     "table",
     (
-        TableKind("compare", ("compare",)),
+        TableKind("compare", ("compare", "plain_ce")),
         TableKind("weather", ("compare",), by_weather=True),
         TableKind("ablation", ("wk", "components")),
         TableKind("synlidar", ("synlidar",)),
@@ -242,18 +242,25 @@ def build(
     tables = []
     for study_name in kind.studies:
         study = STUDIES[study_name]
-        runs, missing, notes = load_runs(study, runs_dir, preset, skip_unreadable)
+        if study.schedule is not None and kind.by_weather:
+            continue
+        study_preset = study.preset(preset)
+        runs, missing, notes = load_runs(study, runs_dir, study_preset, skip_unreadable)
+        if not runs and study_name != kind.studies[0]:
+            continue  # a companion table (Table I under plain CE) not run yet: the main table still stands
         if not runs:
             raise StfbenchError(
                 f"no complete records for study {study.name} under {runs_dir} (preset {preset}); "
                 f"run `nox -s {name}` or `stfbench study {study.name} --preset {preset}` first"
             )
         base = next((r for r in runs if r.label == study.baseline), None)
-        refs, refs_missing = load_references(study, runs_dir, preset, runs)
+        refs, refs_missing = load_references(study, runs_dir, study_preset, runs)
         if refs_missing:
             notes.append(f"Reference rows not run yet: {', '.join(refs_missing)}.")
         if kind.by_weather:
-            tables.append(_weather_table(kind.name, study, runs, base, refs, missing, notes, preset, protocol, reps))
+            tables.append(
+                _weather_table(kind.name, study, runs, base, refs, missing, notes, study_preset, protocol, reps)
+            )
             continue
         lines = []
         for r in runs:
@@ -267,7 +274,7 @@ def build(
         pairs = pairwise(study.ordering)  # adjacent rows of the paper's ranking
         ordering = [(hi, lo, paired_difference(by_label[hi], by_label[lo], ALL, protocol, reps))
                     for hi, lo in pairs if hi in by_label and lo in by_label]  # fmt: skip
-        tables.append(Table(study.name, study.title, study.columns, headers, lines, study, preset, protocol,
+        tables.append(Table(study.name, study.title, study.columns, headers, lines, study, study_preset, protocol,
                             paper=_paper(study), missing=missing, notes=notes, ordering=ordering,
                             references=references, resilience=_resilience(runs, base, protocol, reps)))  # fmt: skip
     return tables
@@ -319,8 +326,8 @@ def _weather_table(name, study, runs, base, refs, missing, notes, preset, protoc
 
 
 def _paper(study: Study) -> dict[str, Any] | None:
-    path = PAPER_DIR / f"{study.paper}.json"
-    return json.loads(path.read_text()) if path.exists() else None
+    path = None if study.paper is None else PAPER_DIR / f"{study.paper}.json"
+    return json.loads(path.read_text()) if path is not None and path.exists() else None
 
 
 def paper_notes(paper: dict[str, Any]) -> list[str]:
