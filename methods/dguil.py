@@ -42,6 +42,18 @@ class Params:
     momentum: float = param(0.999, "EMA teacher momentum", ge=0, le=1)
 
 
+def truncated_normal(shape, generator: torch.Generator, device, bound: float = 2.0) -> torch.Tensor:
+    """N(0, 1) truncated to ``[-bound, bound]`` by rejection: draws outside are drawn again (4.6 % of them
+    for bound 2). The same distribution as ``torch.nn.init.trunc_normal_``, whose inverse-CDF sampling
+    cost this method most of its step on the CPU (0.26 s for 2M values against 0.01 s)."""
+    z = torch.randn(shape, generator=generator, device=device).reshape(-1)
+    redraw = torch.nonzero(z.abs() > bound).squeeze(1)
+    while len(redraw):  # only the redrawn values are looked at again
+        z[redraw] = torch.randn(len(redraw), generator=generator, device=device)
+        redraw = redraw[z[redraw].abs() > bound]
+    return z.reshape(shape)
+
+
 def potential_uncertainty(features: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
     """PUM (module docstring) of ``(N, C)`` features, or of ``(B, C, H, W)`` images (statistics over every
     pixel of the batch)."""
@@ -50,8 +62,7 @@ def potential_uncertainty(features: torch.Tensor, generator: torch.Generator) ->
     sigma = (x.var(0, unbiased=False) + 1e-5).sqrt()
     s_mu = (mu.var(unbiased=False) + 1e-5).sqrt()
     s_sigma = (sigma.var(unbiased=False) + 1e-5).sqrt()
-    eps = torch.empty((2, *x.shape), dtype=x.dtype, device=x.device)
-    torch.nn.init.trunc_normal_(eps, 0.0, 1.0, -2.0, 2.0, generator=generator)
+    eps = truncated_normal((2, *x.shape), generator, x.device).to(x.dtype)
     out = (sigma + eps[1] * s_sigma) * (x - mu) / (sigma + 1e-5) + (mu + eps[0] * s_mu)
     if features.dim() == 4:
         b, c, h, w = features.shape

@@ -575,6 +575,18 @@ def test_dguil_restyles_features_by_the_spread_of_their_channel_statistics_and_w
     assert float(introspective(peaked, peaked + 1.0)) == pytest.approx(np.exp(-u) + u, rel=1e-5)
 
 
+def test_dguils_noise_is_a_normal_truncated_at_two():
+    import torch
+    from stfbench_methods.dguil import truncated_normal
+
+    z = truncated_normal((200_000,), torch.Generator().manual_seed(0), "cpu")
+    assert float(z.abs().max()) <= 2.0 and abs(float(z.mean())) < 0.01
+    assert float(z.std()) == pytest.approx(0.8796, abs=0.005)  # sd of N(0, 1) truncated to [-2, 2]
+    assert float((z.abs() < 1).float().mean()) == pytest.approx(0.6827 / 0.9545, abs=0.005)
+    again = truncated_normal((200_000,), torch.Generator().manual_seed(0), "cpu")
+    assert torch.equal(z, again)  # seeded: reruns are identical
+
+
 def test_dguil_perturbs_the_student_and_the_teacher_only_inside_its_step():
     import torch
 

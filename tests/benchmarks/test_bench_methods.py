@@ -39,15 +39,17 @@ def batch():
 BACKBONES = {"rangeunet": {}, "minkunet": {"voxel": 0.05, "cr": 0.5}}
 
 
-def _step(name, batch, backbone_name="rangeunet", params=None, same_augmentation=False):
+def _step(name, batch, backbone_name="rangeunet", params=None, same_augmentation=False, preset="ci"):
     """A closure that runs one training step of ``name`` (a fresh augmentation each call, or the first
-    one every time with ``same_augmentation``), and the backbone."""
+    one every time with ``same_augmentation``) with ``preset``'s recipe (its backbone parameters, class
+    weights, Lovász term and autocast; ``ci``: the backbone of ``BACKBONES``), and the backbone."""
     torch.set_num_threads(1)
+    recipe = get_preset(preset)
     config = {"seed": 0, "method": name, "params": params or {}, "backbone": backbone_name,
-              "backbone_params": BACKBONES[backbone_name]}  # fmt: skip
+              "backbone_params": recipe.backbone_params if preset != "ci" else BACKBONES[backbone_name]}  # fmt: skip
     if backbone_name == "minkunet":
         batch = [s.subset(np.random.default_rng(0).choice(len(s), 20_000, replace=False)) for s in batch]
-    backbone, method = build(config, get_preset("ci"), len(batch), torch.device("cpu"))
+    backbone, method = build(config, recipe, len(batch), torch.device("cpu"))
     if getattr(method, "dqn", None) is not None:  # greedy steps only (see the module docstring)
         method.dqn.config = dataclasses.replace(method.dqn.config, eps_start=0.0, eps_end=0.0)
     backbone.train()
@@ -59,7 +61,8 @@ def _step(name, batch, backbone_name="rangeunet", params=None, same_augmentation
     def one():
         rng = np.random.default_rng(0 if same_augmentation else it["n"])
         scans = [method.augment(s, rng, batch) for s in batch[:2]]
-        step = Step(backbone, scans, it["n"], 40, rng, torch.device("cpu"), batch)
+        step = Step(backbone, scans, it["n"], 40, rng, torch.device("cpu"), batch, recipe.class_weighting,
+                    recipe.autocast, recipe.lovasz)  # fmt: skip
         loss = sum(method.training_step(step).values())
         opt.zero_grad()
         loss.backward()
@@ -114,6 +117,17 @@ def test_lga_step_against_lidarweather_interleaved(benchmark, target, batch, bac
            "interleaved pairs", ratio=1.15)  # fmt: skip
     steps = {name: _step(name, batch, backbone_name)[0] for name in ("lidarweather", "lga")}
     _interleaved(benchmark, steps, rounds=2 * ROUNDS[backbone_name] if backbone_name == "rangeunet" else 3)
+
+
+def test_every_methods_step_against_source_only_interleaved(benchmark, target, batch):
+    """Issue #15: each method's training step against source_only's, on the committed study's recipe
+    (the ``cpu`` preset's backbone, loss and autocast), one call of each per round; a method's ratio is
+    what one of its runs costs against a source_only run of the study."""
+    target(None, "every method's step on the cpu preset's recipe, interleaved, against source_only's")
+    names = ["source_only", *[n for n in METHODS if n != "source_only"]]
+    _interleaved(benchmark, {name: _step(name, batch, preset="cpu")[0] for name in names}, rounds=3)
+    medians = {n: benchmark.extra_info[f"{n}_s"] for n in names}
+    benchmark.extra_info.update({f"{n}_x": round(medians[n] / medians["source_only"], 2) for n in names[1:]})
 
 
 def _cached_geometry(lga_module):
