@@ -63,6 +63,12 @@ def test_every_candidate_is_the_cpu_study_with_its_own_schedule():
     assert len(schedules) == len(recipe.CANDIDATES)  # no two candidates measure the same thing
 
 
+def test_the_cpu_preset_is_the_chosen_candidate():
+    """The study trains exactly what was measured (recipe.CHOSEN), apart from its name."""
+    chosen = recipe.candidate_preset(recipe.CHOSEN).schedule()
+    assert {**presets.get_preset("cpu").schedule(), "name": None} == {**chosen, "name": None}
+
+
 def test_the_committed_recipe_report_regenerates_from_the_committed_measurements(tmp_path):
     from pathlib import Path
 

@@ -45,8 +45,10 @@ def _base():
     from .engine.presets import get_preset
 
     # the cpu preset's scans (320 source, 64 held out, 96 target: every class holds 2,000 points or more)
+    # with the plain recipe every candidate starts from: what the cpu preset was before the measurements
     return replace(get_preset("cpu"), name="recipe", description="recipe measurement", iterations=2000,
-                   checkpoint_every=10**9)  # fmt: skip
+                   checkpoint_every=10**9, class_weighting="none", lovasz=0.0, autocast=False,
+                   backbone_params={})  # fmt: skip
 
 
 CANDIDATES: dict[str, Candidate] = {
@@ -88,6 +90,10 @@ CANDIDATES: dict[str, Candidate] = {
                   {"class_weighting": "inverse_sqrt", "autocast": True, "backbone_params": {"channels": 12}}),
     )
 }  # fmt: skip
+
+
+#: The candidate the ``cpu`` preset is (a test holds them equal): chosen on the floors of issue #12.
+CHOSEN = "sgd-weighted-lovasz-bf16-w16-1000-knn"
 
 
 def candidate_preset(name: str):

@@ -1,15 +1,16 @@
 """Schedules, the same for every method: how many scans, iterations, which optimizer and backbone.
 
-The ``ci``, ``quick`` and ``cpu`` presets are sized for a 2-core machine (times are for a
-``source_only`` run with one thread while a second run shares the machine, excluding the one-off
-synthetic data generation; a dual-branch method such as LiDARWeather costs about 2.4 times as much per
-iteration, ``lga`` about 3 times). ``cpu`` is the study behind the committed tables: every method and
-ablation variant over 5 seeds has to fit in about an hour and a half of this machine, which is what
-fixes its 200 iterations. Measured on this machine (seed 0, 160 source scans): 64 x 512 for 340
-iterations scored 13.9 target mIoU in 91 s of training, 64 x 1024 for 200 iterations (the same cost)
-11.4, so the study spends its budget on iterations, not columns. ``paper`` is the papers' recipe for
-GPUs on the real datasets: MinkUNet, 15 epochs, SGD lr 0.24, momentum 0.9, Nesterov, weight decay 1e-4,
-linear warm-up then cosine (LiDARWeather's released config, ``shared/reference/methods.md`` 2.3).
+The ``ci`` and ``quick`` presets are sized for a 2-core machine (times are for a ``source_only`` run
+with one thread while a second run shares the machine, excluding the one-off synthetic data
+generation). ``cpu`` is the study behind the committed tables, its recipe chosen by measurement
+(issue #12, ``results/recipe.md``): rangeunet 64 x 512 at base width 16, 1000 iterations of batch 2,
+SGD 0.05 with warm-up and cosine, the cross-entropy weighted by ``(n_c + 1)^-1/2`` of each batch plus a
+Lovász-softmax term (as SalsaNext and CENet train), bfloat16 autocast, and RangeNet++'s KNN
+post-processing when scoring. On seeds 0 and 1 it reached 43.5 % and 40.0 % in-domain mIoU with every
+class above 0 IoU (18 and 19 classes above 1 %), in 740 s of training with another run on the machine;
+plain cross-entropy at width 8 (the old ``cpu``) learned 10 classes. ``paper`` is the papers' recipe
+for GPUs on the real datasets: MinkUNet, 15 epochs, SGD lr 0.24, momentum 0.9, Nesterov, weight decay
+1e-4, linear warm-up then cosine (LiDARWeather's released config, ``shared/reference/methods.md`` 2.3).
 """
 
 from __future__ import annotations
@@ -136,12 +137,16 @@ PRESETS: Registry[Preset] = Registry.of(
         ),
         Preset(
             "cpu",
-            "the CPU-scale study behind the committed tables",
+            "the CPU-scale study behind the committed tables (the recipe of results/recipe.md)",
             320,
             96,
             64,
             batch_size=2,
-            iterations=200,
+            iterations=1000,
+            class_weighting="inverse_sqrt",
+            lovasz=1.0,
+            autocast=True,
+            backbone_params={"channels": 16, "knn": True},
         ),
         Preset(
             "paper",
@@ -161,3 +166,16 @@ PRESETS: Registry[Preset] = Registry.of(
 
 
 get_preset = PRESETS.get
+
+
+def derived(base: str, suffix: str, changes: Mapping[str, Any]) -> str:
+    """The name of preset ``base`` with the schedule ``changes``, ``BASE+SUFFIX`` (registered on first use):
+    a study that changes the recipe for all its rows (:attr:`stfbench.studies.Study.schedule`) keeps its
+    records apart, under their own preset folder, and states the change in every record's schedule."""
+    from dataclasses import replace
+
+    name = f"{base}+{suffix}"
+    if name not in PRESETS:
+        p = PRESETS.get(base)
+        PRESETS.register(replace(p, name=name, description=f"{p.description}; {suffix}", **changes))
+    return name
