@@ -91,10 +91,12 @@ def test_culling_changes_no_hit(rng, monkeypatch):
     everything = raycast.cast(full, sensor, np.random.default_rng(1))
     solid = np.array([p.porosity == 0 and p.depth_jitter == 0 for p in scene.prims])
     assert solid.any()
-    # foliage draws random numbers per tested ray, so compare where the winner is a solid surface
-    same = (culled.kind == everything.kind) | ~np.isin(culled.kind, [VEGETATION])
+    # porous surfaces (foliage, a bicycle's frame) draw random numbers per tested ray, so compare where
+    # neither cast's winner is porous
+    porous = [VEGETATION, *{p.kind for p in scene.prims if p.porosity > 0}]
+    same = (culled.kind == everything.kind) | ~np.isin(culled.kind, porous)
     assert same.mean() > 0.97
-    solid_px = ~np.isin(everything.kind, [VEGETATION]) & ~np.isin(culled.kind, [VEGETATION])
+    solid_px = ~np.isin(everything.kind, porous) & ~np.isin(culled.kind, porous)
     np.testing.assert_array_equal(culled.depth[solid_px], everything.depth[solid_px])
     np.testing.assert_array_equal(culled.kind[solid_px], everything.kind[solid_px])
 
