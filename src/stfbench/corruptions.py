@@ -1,0 +1,196 @@
+"""Robo3D's eight corruptions of a clear scan (Kong et al., ICCV 2023, SemanticKITTI-C), at three severities.
+
+Re-implemented from the descriptions and severity parameters of ``shared/reference/weather.md`` section 3
+(no code of Robo3D, CC BY-NC-SA, is used). Every corruption takes a labelled clear scan and a generator
+and returns a new scan; a point a corruption makes (fog clutter, a flake, a crosstalk echo) gets raw id 0
+(*unlabelled*), so training and evaluation ignore it, as Robo3D's raw ids 21-23 are ignored.
+
+===================  ====================================================  =========================
+corruption           what it does                                          light / moderate / heavy
+===================  ====================================================  =========================
+``fog``              stfbench's Hahner fog (``synth.weather.fog``) with a  beta 0.008 / 0.05 / 0.2
+                     fixed backscatter ``beta`` per level and the          (1/m)
+                     extinction alpha drawn per scan from
+                     {0.005, 0.01, 0.02, 0.03, 0.06} (Robo3D's set
+                     also holds 0, which leaves a scan clear)
+``wet_ground``       stfbench's Fresnel water film on road, parking,       0.2 / 1.0 / 1.2 mm
+                     sidewalk and other-ground (returns below the
+                     detection threshold vanish); Robo3D also raises
+                     the noise floor (0.3 / 0.3 / 0.7), ours is the
+                     sensor's
+``snow``             stfbench's snowfall (Gunn-Marshall flakes that        0.5 / 1.0 / 2.5 mm/h
+                     occlude, scatter and add clutter, slush on the        water equivalent
+                     ground), on the scan's own beams (a read scan has
+                     no record of the rays that returned nothing)
+``motion_blur``      one translation ``N(0, sigma^2)`` of the whole scan,  sigma 0.20 / 0.25 / 0.30 m
+                     then per point ``N(0, (0.1 sigma)^2)`` in x and y and
+                     ``N(0, (0.05 sigma)^2)`` in z, clipped at 3 sd
+``beam_missing``     ``k`` rings drawn from 4..58 *with replacement*       k = 16 / 32 / 48
+                     (so fewer distinct ones), their points removed
+``crosstalk``        a share ``p`` of the points echoed by another         p = 0.006 / 0.008 / 0.010
+                     sensor: copies displaced by ``N(0, 3^2)`` m (and
+                     intensity), added; Robo3D moves the picked points
+                     instead (``replace=True``)
+``incomplete_echo``  of each vehicle class (car, bicycle, motorcycle,      r = 0.75 / 0.85 / 0.95
+                     truck, other-vehicle) with more than 10 points, the
+                     share ``r`` with the lowest intensity removed (dark or
+                     specular paint returns no echo); Robo3D removes a
+                     random share (``lowest=False``)
+``cross_sensor``     a sparser sensor: rings removed (``1:64:4``,          16 / 32 / 48 rings
+                     ``1:64:2``, ``1:64:1.33``), then every second
+                     remaining point
+===================  ====================================================  =========================
+
+The ring of a point is the scan's own (SemanticSTF stores it) or its elevation bin in a 64-row range
+image (:func:`stfbench.geometry.beam_rows`; Robo3D recovers it from KITTI's storage order instead).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+
+from .errors import StfbenchError
+from .geometry import beam_rows
+from .registry import Registry
+from .scan import Scan
+from .taxonomy import get_label_map
+
+SEVERITIES = ("light", "moderate", "heavy")
+UNLABELLED = 0  # the raw id of points a corruption makes
+FOG_ALPHAS = (0.005, 0.01, 0.02, 0.03, 0.06)
+VEHICLES = (10, 11, 13, 15, 18, 20, 252, 253, 257, 258, 259)  # raw ids: car .. other-vehicle, moving ones
+
+
+@dataclass(frozen=True)
+class Corruption:
+    """One corruption: its function ``(scan, value, rng) -> Scan`` and its value at each severity."""
+
+    name: str
+    apply: Callable[..., Scan]
+    levels: Mapping[str, Any]
+
+    def __call__(self, scan: Scan, severity: str, rng: np.random.Generator, label_map: str = "semantickitti") -> Scan:
+        """``scan`` (with raw labels) corrupted at ``severity``; its train ids follow from ``label_map``."""
+        if severity not in self.levels:
+            raise StfbenchError(f"severity {severity!r} of {self.name}: expected one of {', '.join(SEVERITIES)}")
+        if scan.raw_labels is None:
+            raise StfbenchError(f"scan {scan.scan_id}: a corruption needs the scan's raw labels")
+        out = self.apply(scan, self.levels[severity], rng)
+        return Scan(out.points, get_label_map(label_map).apply(out.raw_labels), out.raw_labels, out.ring,
+                    out.instance, scan.weather, scan.scan_id)  # fmt: skip
+
+
+def rings(scan: Scan) -> np.ndarray:
+    """The laser ring of each point (module docstring)."""
+    return scan.ring if scan.ring is not None else beam_rows(scan.xyz, 64).astype(np.uint8)
+
+
+def _keep(scan: Scan, keep: np.ndarray) -> Scan:
+    return replace(scan, labels=None, ring=rings(scan)).subset(keep)
+
+
+def _sweep(scan: Scan):
+    from .synth.raycast import Sweep
+
+    instance = np.zeros(len(scan), np.uint16) if scan.instance is None else scan.instance.astype(np.uint16)
+    return Sweep(scan.points, scan.raw_labels.astype(np.uint16), rings(scan), instance,
+                 np.zeros((0, 3), np.float32), np.zeros(0, np.uint8))  # fmt: skip
+
+
+def _from_weather(scan: Scan, result) -> Scan:
+    s = result.sweep
+    raw = s.raw.astype(np.uint32)
+    raw[result.noise] = UNLABELLED
+    return Scan(s.points, None, raw, s.ring, s.instance, scan.weather, scan.scan_id)
+
+
+def fog(scan: Scan, beta: float, rng: np.random.Generator) -> Scan:
+    from .synth import weather
+
+    alpha = float(rng.choice(FOG_ALPHAS))
+    return _from_weather(scan, weather.fog(_sweep(scan), alpha, rng, beta=beta))
+
+
+def wet_ground(scan: Scan, water_mm: float, rng: np.random.Generator) -> Scan:
+    from .synth import weather
+
+    return _from_weather(scan, weather.wet_ground(_sweep(scan), water_mm))
+
+
+def snow(scan: Scan, rate: float, rng: np.random.Generator) -> Scan:
+    from .synth import weather
+
+    return _from_weather(scan, weather.snow(_sweep(scan), rate, rng))
+
+
+def motion_blur(scan: Scan, sigma: float, rng: np.random.Generator) -> Scan:
+    points = scan.points.copy()
+    shift = rng.normal(0.0, sigma, 3)
+    sd = np.array([0.1, 0.1, 0.05]) * sigma
+    jitter = np.clip(rng.normal(0.0, 1.0, (len(points), 3)), -3.0, 3.0) * sd
+    points[:, :3] += (shift + jitter).astype(np.float32)
+    return Scan(points, None, scan.raw_labels, rings(scan), scan.instance, scan.weather, scan.scan_id)
+
+
+def beam_missing(scan: Scan, k: int, rng: np.random.Generator) -> Scan:
+    missing = rng.integers(4, 59, k)  # with replacement, as Robo3D draws them
+    return _keep(scan, ~np.isin(rings(scan), missing))
+
+
+def crosstalk(scan: Scan, p: float, rng: np.random.Generator, replace: bool = False) -> Scan:
+    picked = rng.choice(len(scan), int(round(p * len(scan))), replace=False)
+    echo = scan.points[picked].copy()
+    echo += rng.normal(0.0, 3.0, echo.shape).astype(np.float32)
+    echo[:, 3] = np.clip(echo[:, 3], 0.0, 1.0)
+    if replace:
+        points, raw = scan.points.copy(), scan.raw_labels.copy()
+        points[picked], raw[picked] = echo, UNLABELLED
+        return Scan(points, None, raw, rings(scan), scan.instance, scan.weather, scan.scan_id)
+    ring = rings(scan)
+    instance = (
+        None if scan.instance is None else np.concatenate([scan.instance, np.zeros(len(echo), scan.instance.dtype)])
+    )
+    return Scan(np.concatenate([scan.points, echo]), None,
+                np.concatenate([scan.raw_labels, np.full(len(echo), UNLABELLED, scan.raw_labels.dtype)]),
+                np.concatenate([ring, ring[picked]]), instance, scan.weather, scan.scan_id)  # fmt: skip
+
+
+def incomplete_echo(scan: Scan, r: float, rng: np.random.Generator, lowest: bool = True) -> Scan:
+    keep = np.ones(len(scan), bool)
+    raw = scan.raw_labels
+    for cls in VEHICLES:
+        idx = np.flatnonzero(raw == cls)
+        if len(idx) <= 10:
+            continue
+        n = int(round(r * len(idx)))
+        gone = idx[np.argsort(scan.points[idx, 3], kind="stable")[:n]] if lowest else rng.choice(idx, n, replace=False)
+        keep[gone] = False
+    return _keep(scan, keep)
+
+
+def cross_sensor(scan: Scan, drop: np.ndarray, rng: np.random.Generator) -> Scan:
+    kept = np.flatnonzero(~np.isin(rings(scan), drop))
+    return _keep(scan, kept[::2])
+
+
+CORRUPTIONS: Registry[Corruption] = Registry.of(
+    "corruption",
+    (
+        Corruption("fog", fog, dict(zip(SEVERITIES, (0.008, 0.05, 0.2), strict=True))),
+        Corruption("wet_ground", wet_ground, dict(zip(SEVERITIES, (0.2, 1.0, 1.2), strict=True))),
+        Corruption("snow", snow, dict(zip(SEVERITIES, (0.5, 1.0, 2.5), strict=True))),
+        Corruption("motion_blur", motion_blur, dict(zip(SEVERITIES, (0.20, 0.25, 0.30), strict=True))),
+        Corruption("beam_missing", beam_missing, dict(zip(SEVERITIES, (16, 32, 48), strict=True))),
+        Corruption("crosstalk", crosstalk, dict(zip(SEVERITIES, (0.006, 0.008, 0.010), strict=True))),
+        Corruption("incomplete_echo", incomplete_echo, dict(zip(SEVERITIES, (0.75, 0.85, 0.95), strict=True))),
+        Corruption("cross_sensor", cross_sensor, {
+            "light": np.arange(1, 64, 4), "moderate": np.arange(1, 64, 2),
+            "heavy": np.arange(1, 64, 1.33).astype(int),
+        }),
+    ),
+    key=lambda c: c.name,
+)  # fmt: skip

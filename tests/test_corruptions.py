@@ -1,0 +1,108 @@
+"""Robo3D's eight corruptions (issue #16): each does what its name says, at every severity, seeded."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from stfbench.corruptions import CORRUPTIONS, SEVERITIES, UNLABELLED, VEHICLES, rings
+from stfbench.errors import StfbenchError
+from stfbench.scan import Scan
+from stfbench.synth.worlds import simulate
+from stfbench.taxonomy import IGNORE, get_label_map
+
+
+@pytest.fixture(scope="module")
+def scan() -> Scan:
+    s, _ = simulate("semantickitti", 0, 3)
+    raw = s.raw.astype(np.uint32)
+    return Scan(s.points, get_label_map("semantickitti").apply(raw), raw, s.ring, s.instance, scan_id="08/000003")
+
+
+def corrupt(name, scan, severity="moderate", seed=0) -> Scan:
+    return CORRUPTIONS[name](scan, severity, np.random.default_rng(seed))
+
+
+@pytest.mark.parametrize("name", list(CORRUPTIONS))
+def test_every_corruption_is_seeded_labels_what_it_makes_ignored_and_grows_with_severity(scan, name):
+    out = {sev: corrupt(name, scan, sev) for sev in SEVERITIES}
+    again = corrupt(name, scan, "moderate")
+    assert np.array_equal(out["moderate"].points, again.points) and np.array_equal(out["moderate"].labels, again.labels)
+    for s in out.values():
+        assert len(s.labels) == len(s) and np.all((s.raw_labels == UNLABELLED) <= (s.labels == IGNORE))
+    effect = [_changed(scan, s) for s in out.values()]  # points removed, moved or added (not dimmed)
+    assert effect[2] > 0 and (name == "snow" or effect[0] <= effect[1] <= effect[2]), effect
+    # (snow's range noise moves every point at every level; a light water film only dims, drops nothing)
+
+
+def _changed(before: Scan, after: Scan) -> int:
+    rows = lambda s: np.ascontiguousarray(s.points[:, :3]).view(np.dtype((np.void, 12))).ravel()  # noqa: E731
+    unchanged = int(np.isin(rows(after), rows(before)).sum())
+    return (len(before) - unchanged) + (len(after) - unchanged)
+
+
+def test_beam_missing_removes_whole_rings_of_the_inner_ones(scan):
+    out = corrupt("beam_missing", scan, "heavy")
+    before, after = set(np.unique(rings(scan))), set(np.unique(rings(out)))
+    gone = before - after
+    assert 0 < len(gone) <= 48 and all(4 <= r <= 58 for r in gone)
+    kept = np.isin(rings(scan), list(after))
+    assert kept.sum() == len(out)  # every point of a kept ring is kept
+
+
+def test_crosstalk_adds_displaced_echoes_labelled_ignore(scan):
+    out = corrupt("crosstalk", scan, "heavy")
+    n = int(round(0.010 * len(scan)))
+    assert len(out) == len(scan) + n and np.array_equal(out.points[: len(scan)], scan.points)
+    assert np.all(out.labels[len(scan) :] == IGNORE) and np.all(out.raw_labels[len(scan) :] == UNLABELLED)
+    moved = CORRUPTIONS["crosstalk"].apply(scan, 0.010, np.random.default_rng(0), replace=True)
+    assert len(moved) == len(scan) and (moved.raw_labels == UNLABELLED).sum() >= n  # Robo3D's variant
+
+
+def test_incomplete_echo_removes_only_the_darkest_returns_of_vehicles(scan):
+    out = corrupt("incomplete_echo", scan, "light")
+    vehicle = np.isin(scan.raw_labels, VEHICLES)
+    assert np.array_equal(out.points[~np.isin(out.raw_labels, VEHICLES)], scan.points[~vehicle])
+    for cls in np.unique(scan.raw_labels[vehicle]):
+        before = scan.points[scan.raw_labels == cls, 3]
+        after = out.points[out.raw_labels == cls, 3]
+        if len(before) > 10:
+            assert len(after) == len(before) - round(0.75 * len(before))
+            assert after.min() >= np.sort(before)[round(0.75 * len(before)) - 1]  # the dark ones went
+
+
+def test_motion_blur_shifts_the_scan_and_jitters_each_point_by_the_stated_amount(scan):
+    sigma = 0.30
+    out = corrupt("motion_blur", scan, "heavy")
+    d = (out.points[:, :3] - scan.points[:, :3]).astype(np.float64)
+    shift = d.mean(0)
+    assert np.abs(shift).max() < 4 * sigma and np.abs(shift).max() > 0
+    assert d[:, :2].std(0) == pytest.approx([0.1 * sigma] * 2, rel=0.05)
+    assert d[:, 2].std() == pytest.approx(0.05 * sigma, rel=0.05)
+    assert np.abs(d - shift).max() <= 3 * 0.1 * sigma * 1.01  # clipped at 3 sd (shift estimated from the mean)
+
+
+def test_cross_sensor_is_a_sparser_sensor(scan):
+    counts = [len(np.unique(rings(corrupt("cross_sensor", scan, sev)))) for sev in SEVERITIES]
+    assert counts[0] > counts[1] > counts[2] and counts[0] <= 64 - 16
+    assert len(corrupt("cross_sensor", scan, "light")) <= (len(scan) + 1) // 2
+
+
+def test_fog_snow_and_wet_ground_use_stfbenchs_physics(scan):
+    fog = corrupt("fog", scan, "heavy")
+    r = np.linalg.norm(fog.points[:, :3], axis=1)
+    assert (fog.labels == IGNORE).sum() > (scan.labels == IGNORE).sum() and np.median(r) < np.median(
+        np.linalg.norm(scan.points[:, :3], axis=1))  # fmt: skip
+    wet = corrupt("wet_ground", scan, "heavy")
+    ground = np.isin(scan.raw_labels, (40, 44, 48, 49, 60))
+    assert len(wet) <= len(scan) and np.array_equal(wet.points[~np.isin(wet.raw_labels, (40, 44, 48, 49, 60))],
+                                                    scan.points[~ground])  # fmt: skip
+    snow = corrupt("snow", scan, "heavy")
+    assert (snow.raw_labels == UNLABELLED).sum() > (scan.raw_labels == UNLABELLED).sum()
+
+
+def test_bad_severity_or_an_unlabelled_scan_is_refused(scan):
+    with pytest.raises(StfbenchError, match="severity 'extreme' of fog: expected one of light, moderate, heavy"):
+        corrupt("fog", scan, "extreme")
+    with pytest.raises(StfbenchError, match="needs the scan's raw labels"):
+        corrupt("fog", Scan(scan.points, scan_id="x"))
