@@ -167,16 +167,10 @@ def paired_difference(
     seed: int = 0,
 ) -> Difference:
     """``method - baseline`` in mIoU percentage points over their common seeds (module docstring)."""
-    common = _common(method, baseline)
-    a, b = [], []
-    for k in common:
-        ids_m, _, _ = method.scans(k)
-        ids_b, _, _ = baseline.scans(k)
-        if ids_m != ids_b:
-            raise StfbenchError(f"{method.label} and {baseline.label}, seed {k}: evaluated on different target scans")
-        a.append(method.matrices(k, weather))
-        b.append(baseline.matrices(k, weather))
-    return _bootstrap([[np.stack(a), np.stack(b)]], lambda m: m[0][0] - m[0][1], protocol, weather != ALL, reps,
+    common = _common(method, baseline, ("target",))
+    a = np.stack([method.matrices(k, weather) for k in common])
+    b = np.stack([baseline.matrices(k, weather) for k in common])
+    return _bootstrap([[a, b]], lambda m: m[0][0] - m[0][1], protocol, weather != ALL, reps,
                       seed, common, scale=100.0)  # fmt: skip
 
 
@@ -193,16 +187,9 @@ def paired_resilience_difference(
     method: Runs, baseline: Runs, reference: str, protocol: str = "semantickitti", reps: int = REPS, seed: int = 0
 ) -> Difference:
     """``rho_method - rho_baseline`` over the common seeds, in ratio units (module docstring)."""
-    common = _common(method, baseline)
-    for part in ("target", reference):
-        for k in common:
-            if method.scans(k, part)[0] != baseline.scans(k, part)[0]:
-                raise StfbenchError(f"{method.label} and {baseline.label}, seed {k}: evaluated on different "
-                                    f"{part.replace('_', ' ')} scans")  # fmt: skip
+    common = _common(method, baseline, ("target", reference))
     groups = [[np.stack([r.matrices(k, ALL, part) for k in common]) for r in (method, baseline)]
               for part in ("target", reference)]  # fmt: skip
-    if any(g[0].shape[1] == 0 for g in groups):
-        return Difference(math.nan, math.nan, math.nan, math.nan, tuple(common))
 
     def ratio(m):
         with np.errstate(invalid="ignore", divide="ignore"):
@@ -230,10 +217,16 @@ def weather_drop(runs: Runs, weather: str = ALL, protocol: str = "semantickitti"
     return _cell(values, runs.seeds), diff
 
 
-def _common(method: Runs, baseline: Runs) -> list[int]:
+def _common(method: Runs, baseline: Runs, parts: Sequence[str]) -> list[int]:
+    """The seeds both runs have, after checking that each seed saw the same scans of every part."""
     common = sorted(set(method.seeds) & set(baseline.seeds))
     if not common:
         raise StfbenchError(f"{method.label} and {baseline.label} share no seed; run the same --seeds for both")
+    for part in parts:
+        for k in common:
+            if method.scans(k, part)[0] != baseline.scans(k, part)[0]:
+                raise StfbenchError(f"{method.label} and {baseline.label}, seed {k}: evaluated on different "
+                                    f"{part.replace('_', ' ')} scans")  # fmt: skip
     return common
 
 

@@ -206,8 +206,8 @@ def load_references(study: Study, runs_dir: Path, preset: str, rows: list[Runs])
         (found.append(runs) if runs else missing.append(row.label))
     if bad:
         raise StfbenchError(f"reference record(s) of study {study.name} cannot be read: " + "; ".join(bad[:5]))
-    for r in found:
-        _same_schedule([*rows, r], variant_folder(runs_dir, study.source, study.target, preset, ""), source=False)
+    if found:
+        _same_schedule([*rows, *found], variant_folder(runs_dir, study.source, study.target, preset, ""), source=False)
     return found, missing
 
 
