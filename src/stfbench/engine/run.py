@@ -37,7 +37,7 @@ from .data import DataSpec, open_clear_target, open_source, open_target, parse_s
 from .ddp import SOLO, World, init_world
 from .evaluate import evaluate
 from .presets import Preset, get_preset
-from .stop import Interrupted, init_worker, requested, sigint_blocked
+from .stop import Interrupted, NotStarted, init_worker, requested, sigint_blocked
 from .train import configure_torch, train
 
 
@@ -128,7 +128,7 @@ def execute(
 ) -> dict[str, Any]:
     """Train, evaluate and write the record of one job (data already generated), holding its lock."""
     if requested():
-        raise Interrupted(f"{job.record}: not started (interrupted)")
+        raise NotStarted(f"{job.record}: not started (interrupted)")
     if not world.main:
         return _execute(job, request, world, progress)
     with RecordLock(job.record), RecordLock(job.checkpoint):  # runs into other --runs share the checkpoint
@@ -338,7 +338,8 @@ def _run_pool(
             killed = True
             for process in list((getattr(pool, "_processes", None) or {}).values()):
                 process.terminate()
-        stopped = sum(1 for f in futures if f.done() and not f.cancelled() and isinstance(f.exception(), Interrupted))
+        ended = [f.exception() for f in futures if f.done() and not f.cancelled()]
+        stopped = sum(isinstance(e, Interrupted) and not isinstance(e, NotStarted) for e in ended)
         raise Interrupted(
             f"interrupted: {stopped} running job(s) stopped after their current step with their checkpoints "
             "kept, and no queued job was started; run the same command again to resume"

@@ -29,6 +29,10 @@ _flag = False
 _event: Any = None  # a multiprocessing Event shared with the parent of a pool of workers
 
 
+class NotStarted(Interrupted):
+    """A queued job that saw the stop request before it began (nothing of it was written)."""
+
+
 def requested() -> bool:
     """Has this process, or the pool it works for, been asked to stop?"""
     return _flag or (_event is not None and _event.is_set())
