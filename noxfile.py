@@ -9,6 +9,7 @@ is installed once, not once per session (``shared/reference/harness.md`` section
     nox -s compare    the cpu study's Table I and per-weather tables (runs what is missing, 5 seeds)
     nox -s ablation   Tables II (W x K) and III (C / L / Drop)
     nox -s synlidar   Table IV: synthetic SynLiDAR-like -> STF-like
+    nox -s robustness the compare study's saved models on Robo3D's eight corruptions: mCE, mRR (seeds 0-2)
     nox -s regress    rerun results/regress and fail on any changed metric
 
 Options after ``--`` go to the ``stfbench`` command of the session, for example
@@ -54,7 +55,7 @@ def run(session: nox.Session, tool: str, *args: str) -> None:
 
 @nox.session(python=False)
 def tests(session: nox.Session) -> None:
-    run(session, "pytest", "--benchmark-disable", *session.posargs)
+    run(session, "pytest", "--benchmark-disable", "--durations=15", *session.posargs)
 
 
 @nox.session(python=False)
@@ -116,6 +117,13 @@ def ablation(session: nox.Session) -> None:
 def synlidar(session: nox.Session) -> None:
     """Table IV layout: synthetic SynLiDAR-like -> STF-like."""
     run(session, "stfbench", "study", "synlidar", *session.posargs)
+
+
+@nox.session(python=False)
+def robustness(session: nox.Session) -> None:
+    """The compare study's saved models (seeds 0-2) evaluated on the held-out KITTI-like scans corrupted in
+    Robo3D's eight ways at three severities (no training); the mCE / mRR table and its heat map."""
+    run(session, "stfbench", "robustness", *session.posargs)
 
 
 @nox.session(python=False)

@@ -106,3 +106,41 @@ def test_bad_severity_or_an_unlabelled_scan_is_refused(scan):
         corrupt("fog", scan, "extreme")
     with pytest.raises(StfbenchError, match="needs the scan's raw labels"):
         corrupt("fog", Scan(scan.points, scan_id="x"))
+
+
+def test_the_corrupted_tree_is_a_semantickitti_tree_per_corruption_and_severity(tmp_path, scan):
+    from stfbench.corruptions import open_tree, write_tree
+    from stfbench.datasets import SemanticKITTI
+
+    other = Scan(scan.points[::-1].copy(), scan.labels[::-1].copy(), scan.raw_labels[::-1].copy(),
+                 scan.ring[::-1].copy(), scan.instance[::-1].copy(), scan_id="08/000100")  # fmt: skip
+    out = write_tree([scan, other], tmp_path / "kitti-c", corruptions=["beam_missing", "crosstalk"],
+                     severities=["light", "heavy"], source="synthetic-kitti")  # fmt: skip
+    assert sorted(p.name for p in out.iterdir()) == ["beam_missing", "clean", "corruptions.json", "crosstalk"]
+    assert sorted(p.name for p in (out / "crosstalk").iterdir()) == ["heavy", "light"]
+    level = SemanticKITTI(out / "crosstalk" / "heavy", "val")  # any SemanticKITTI reader reads a level
+    assert level.ids == ("08/000000", "08/000001") and len(level[0]) == len(scan) + round(0.01 * len(scan))
+    assert (level[0].labels == IGNORE).sum() >= round(0.01 * len(scan))
+    clean = SemanticKITTI(out / "clean", "val")[0]
+    assert np.array_equal(clean.points, scan.points) and np.array_equal(clean.labels, scan.labels)
+    tree = open_tree(out)
+    assert tree.levels == [("beam_missing", "light"), ("beam_missing", "heavy"), ("crosstalk", "light"),
+                           ("crosstalk", "heavy")] and tree.manifest["scans"] == ["08/000003", "08/000100"]  # fmt: skip
+    # each scan, corruption and severity has its own stream: the same level whatever is written beside it
+    alone = write_tree([scan, other], tmp_path / "alone", corruptions=["crosstalk"], severities=["heavy"])
+    assert np.array_equal(SemanticKITTI(alone / "crosstalk" / "heavy", "val")[1].points, level[1].points)
+    assert not np.array_equal(level[0].points[len(scan) :], CORRUPTIONS["crosstalk"](scan, "heavy",
+                              np.random.default_rng(0)).points[len(scan) :])  # fmt: skip
+    with pytest.raises(StfbenchError, match="not empty"):
+        write_tree([scan], out, corruptions=["fog"])
+    assert open_tree(out).levels == tree.levels  # the refused write left the tree as it was
+
+
+def test_a_folder_that_is_not_a_corrupted_tree_is_named(tmp_path):
+    from stfbench.corruptions import open_tree
+
+    with pytest.raises(StfbenchError, match=f"{tmp_path}: not a corrupted tree .no corruptions.json"):
+        open_tree(tmp_path)
+    (tmp_path / "corruptions.json").write_text("{")
+    with pytest.raises(StfbenchError, match="corruptions.json: cannot be read as a manifest"):
+        open_tree(tmp_path)

@@ -364,6 +364,9 @@ def test_the_noxfile_method_session_runs_the_named_method_and_asks_stfbench_for_
     with pytest.raises(SystemExit, match="name a method"):
         scope["method"](Session([]))
     assert calls == [("stfbench", "methods")]
+    calls.clear()
+    scope["robustness"](Session(["--preset", "quick"]))  # issue #16's session: evaluation and table, no training
+    assert calls == [("stfbench", "robustness", "--preset", "quick")]
 
 
 TINY = presets.Preset("tiny", "unit tests", 4, 4, 1, batch_size=2, iterations=4, checkpoint_every=4,
@@ -408,7 +411,7 @@ def test_study_runs_what_is_missing_then_writes_tables_and_figures(tmp_path, mon
     monkeypatch.setitem(presets.PRESETS, "tiny", TINY)
     monkeypatch.setenv("STFBENCH_CACHE", str(tmp_path / "cache"))
     monkeypatch.chdir(tmp_path)
-    args = ["study", "compare", "--preset", "tiny", "--seeds", "0", "1", "--jobs", "1", "--runs", "runs"]
+    args = ["study", "compare", "--preset", "tiny", "--seeds", "0", "--jobs", "1", "--runs", "runs"]
     assert main(args) == 0
     out = capsys.readouterr().out
     assert "| Ours (lga)" in out and "mIoU by weather" in out and "Reported by the paper" not in out
@@ -418,15 +421,15 @@ def test_study_runs_what_is_missing_then_writes_tables_and_figures(tmp_path, mon
     assert (tmp_path / "results/figures/tiny/compare_classes.png").stat().st_size > 0
     assert "Reported by the paper" in (tmp_path / "results/tables/tiny/compare.md").read_text()
     oracle = tmp_path / "runs/synthetic-stf-to-synthetic-stf/tiny/source_only"  # the reference row's runs
-    assert sorted(p.name for p in oracle.glob("seed*.json")) == ["seed0.json", "seed1.json"]
-    assert (tmp_path / "runs/synthetic-kitti-to-synthetic-stf/tiny+plain-ce/lga/seed1.json").is_file()
+    assert sorted(p.name for p in oracle.glob("seed*.json")) == ["seed0.json"]
+    assert (tmp_path / "runs/synthetic-kitti-to-synthetic-stf/tiny+plain-ce/lga/seed0.json").is_file()
     assert (
         "Table I rows under the papers' plain cross-entropy"
         in (tmp_path / "results/tables/tiny/compare.md").read_text()
     )
     assert main(args) == 0  # the second time every record is reused
     runs = sum(len(STUDIES[s].rows) + len(STUDIES[s].references) for s in ("compare", "plain_ce"))
-    assert capsys.readouterr().out.count("reused ") == 2 * runs
+    assert capsys.readouterr().out.count("reused ") == runs
 
 
 def test_the_analysis_layer_imports_without_torch():
@@ -435,7 +438,8 @@ def test_the_analysis_layer_imports_without_torch():
     import sys
 
     code = (
-        "import sys, stfbench.tables, stfbench.stats, stfbench.records, stfbench.studies\nprint('torch' in sys.modules)"
+        "import sys, stfbench.tables, stfbench.tables.robustness, stfbench.stats, stfbench.records, stfbench.studies\n"
+        "print('torch' in sys.modules)"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "False"

@@ -249,11 +249,78 @@ def _qualitative(args: argparse.Namespace) -> int:
     return 0
 
 
+def _corrupt(args: argparse.Namespace) -> int:
+    from .corruptions import CORRUPTIONS, write_tree
+    from .robustness import clean_scans
+
+    if len(args.paths) > 2:
+        raise StfbenchError(f"corrupt takes [ROOT] OUT, got {len(args.paths)} paths: {' '.join(args.paths)}")
+    *root, out = args.paths
+    source = f"{args.format}:{root[0]}" if root else "synthetic-kitti"
+    names = None if args.corruptions is None else [c.strip() for c in args.corruptions.split(",") if c.strip()]
+    for name in names or []:
+        CORRUPTIONS.get(name)  # an unknown name is one line naming the valid ones, before any scan is read
+    scans = clean_scans(source, args.preset, args.scans, _progress("data"))
+    out = write_tree(scans, out, args.seed, corruptions=names, severities=args.severities, source=source,
+                     force=args.force, progress=_progress("corrupt"))  # fmt: skip
+    print(f"wrote {len(scans)} scans x {len(names or CORRUPTIONS)} corruptions x {len(args.severities)} "
+          f"severities (and the clean scans) to {out}")  # fmt: skip
+    return 0
+
+
+def _robustness(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from . import robustness as rb
+    from .corruptions import open_tree
+    from .studies import STUDIES
+    from .tables import load_runs
+    from .tables import robustness as table
+
+    study = STUDIES["compare"]
+    runs, _, _ = load_runs(study, Path(args.runs), args.preset)
+    seeds = set(args.seeds)
+    chosen = [(r.label, rec) for r in runs for k, rec in sorted(r.records.items()) if k in seeds]
+    if not any(label == study.baseline for label, _ in chosen):
+        raise StfbenchError(f"no {args.preset} record of the baseline {study.baseline} (seeds "
+                            f"{', '.join(map(str, sorted(seeds)))}) under {args.runs}: run `stfbench study compare "
+                            f"--preset {args.preset}` first")  # fmt: skip
+    tree = open_tree(args.tree) if args.tree else rb.default_tree(args.preset, progress=_progress("corrupt"))
+    todo, done = rb.plan(chosen, tree, Path(args.out), Path(args.checkpoints), args.force)
+    print(f"robustness on {rb.tree_name(tree)} ({tree.root}): {len(done)} evaluated before, {len(todo)} to evaluate")
+
+    def report(job, seconds):
+        print(f"wrote {job.record} ({seconds:.0f} s)")
+
+    rb.run_all(todo, tree, args.device, args.threads, report, _progress("levels"))
+    t = table.build(Path(args.out), args.preset, rb.tree_name(tree), args.protocol)
+    for path in table.write_all(t, Path(args.tables or f"results/tables/{args.preset}")):
+        print(f"wrote {path}")
+    if not args.no_figures:
+        from .figures import robustness_heatmap
+
+        figures = Path(args.figures or f"results/figures/{args.preset}")
+        print(f"wrote {robustness_heatmap(t, figures / 'robustness.png')}")
+    print()
+    print(table.markdown(t).rstrip())
+    return 0
+
+
 def _table(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from .tables import build, render, write_all
 
+    if args.name == "robustness":
+        from .tables import robustness as table
+
+        t = table.build(Path(args.robustness), args.preset, args.tree, args.protocol)
+        if args.out:
+            for path in table.write_all(t, Path(args.out)):
+                print(f"wrote {path}")
+        else:
+            print(table.render(t, args.format), end="")
+        return 0
     tables = build(args.name, Path(args.runs), args.preset, args.protocol, skip_unreadable=args.skip_unreadable)
     if args.out:
         for path in write_all(args.name, tables, Path(args.out)):
@@ -454,8 +521,44 @@ def build_parser() -> argparse.ArgumentParser:
     study.add_argument("--skip-unreadable", action="store_true", help=skip_help)
     study.set_defaults(func=_study)
 
+    corrupt = commands.add_parser("corrupt", help="write the held-out source scans corrupted as SemanticKITTI-C",
+                                  usage="stfbench corrupt [ROOT] OUT [options]")  # fmt: skip
+    paths_help = ("a dataset tree whose val split (SemanticKITTI: sequence 08) is corrupted (default: the "
+                  "synthetic KITTI-like source's held-out scans of --preset), and the output folder: "
+                  "OUT/<corruption>/<severity>/sequences/08, OUT/clean, the manifest")  # fmt: skip
+    corrupt.add_argument("paths", nargs="+", metavar="[ROOT] OUT", help=paths_help)
+    corrupt.add_argument("--format", default="semantickitti", choices=("semantickitti",),
+                         help="ROOT's format (the tree is written in SemanticKITTI's raw ids)")  # fmt: skip
+    corrupt.add_argument("--preset", default="cpu", help="whose held-out synthetic scans (default cpu)")
+    corrupt.add_argument("--scans", type=POSITIVE, help="this many scans, evenly spaced (default all)")
+    corrupt.add_argument("--seed", type=SEED, default=0, help="random seed (default 0)")
+    corrupt.add_argument("--corruptions", help="comma-separated (default: all eight)")
+    corrupt.add_argument("--severities", nargs="+", default=["light", "moderate", "heavy"],
+                         help="default: light moderate heavy")  # fmt: skip
+    corrupt.add_argument("--force", action="store_true", help="replace a non-empty output folder")
+    corrupt.set_defaults(func=_corrupt)
+
+    rob = commands.add_parser("robustness", help="evaluate the compare study's saved models on a corrupted tree, "
+                              "then write the robustness table (mCE, mRR) and its heat map")  # fmt: skip
+    rob.add_argument("--tree", help="a tree from `stfbench corrupt` (default: the preset's synthetic one, cached)")
+    rob.add_argument("--preset", default="cpu", help="whose runs (default cpu)")
+    rob.add_argument("--seeds", nargs="+", type=SEED, default=[0, 1, 2], help="default 0 1 2")
+    rob.add_argument("--runs", default="results/runs", help="run records folder (default results/runs)")
+    rob.add_argument("--checkpoints", default=".stfbench/checkpoints", help="checkpoint folder")
+    rob.add_argument("--out", default="results/robustness", help="robustness records (default results/robustness)")
+    rob.add_argument("--tables", help="where the table goes (default results/tables/PRESET)")
+    rob.add_argument("--figures", help="where the heat map goes (default results/figures/PRESET)")
+    rob.add_argument("--no-figures", action="store_true", help="write the table only")
+    rob.add_argument("--device", default="cpu", help="cpu or cuda[:N]")
+    rob.add_argument("--threads", type=POSITIVE, default=1)
+    rob.add_argument("--protocol", default="semantickitti", choices=("semantickitti", "mmdet3d", "pointdr"))
+    rob.add_argument("--force", action="store_true", help="evaluate again where a complete record exists")
+    rob.set_defaults(func=_robustness)
+
     table = commands.add_parser("table", help="a table in the paper's layout from run records (runs nothing)")
-    table.add_argument("name", choices=TABLES, help="compare, weather, ablation or synlidar")
+    table.add_argument("name", choices=(*TABLES, "robustness"), help="compare, weather, ablation, synlidar, robustness")
+    table.add_argument("--robustness", default="results/robustness", help="robustness records (table robustness)")
+    table.add_argument("--tree", default="synthetic-kitti-c", help="whose robustness records (default: the synthetic)")
     table.add_argument("--runs", default="results/runs", help="records folder (default results/runs)")
     table.add_argument("--preset", default="cpu", help="whose records (default cpu)")
     table.add_argument("--protocol", default="semantickitti", choices=("semantickitti", "mmdet3d", "pointdr"))

@@ -41,14 +41,25 @@ corruption           what it does                                          light
                      remaining point
 ===================  ====================================================  =========================
 
+``stfbench corrupt`` writes the corrupted scans as Robo3D's SemanticKITTI-C does, one SemanticKITTI tree
+per level, ``OUT/<corruption>/<severity>/sequences/08/{velodyne,labels}/NNNNNN.{bin,label}``, so other
+tools read each level (``semantickitti:OUT/fog/light``); beside them ``OUT/clean`` (the same scans
+uncorrupted, for the resilience rate's clean mIoU) and ``OUT/corruptions.json``, the manifest (source,
+seed, levels, the code's digest). Scan ``k`` of a level draws from its own stream (:func:`scan_rng`), so
+a level is the same whichever others are written beside it, and on any number of processes.
+
 The ring of a point is the scan's own (SemanticSTF stores it) or its elevation bin in a 64-row range
 image (:func:`stfbench.geometry.beam_rows`; Robo3D recovers it from KITTI's storage order instead).
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+import hashlib
+import json
+import zlib
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, replace
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -194,3 +205,130 @@ CORRUPTIONS: Registry[Corruption] = Registry.of(
     ),
     key=lambda c: c.name,
 )  # fmt: skip
+
+
+MANIFEST = "corruptions.json"
+TREE_FORMAT = "stfbench-corrupted/1"
+
+
+def scan_rng(seed: int, corruption: str, severity: str, k: int) -> np.random.Generator:
+    """The stream of scan ``k`` under one corruption and severity: the same draws whichever others are
+    written beside it (Robo3D's forked workers share one global stream, so a file's draw depends on
+    scheduling)."""
+    return np.random.default_rng(
+        np.random.SeedSequence([seed, zlib.crc32(corruption.encode()), SEVERITIES.index(severity), k])
+    )
+
+
+def code_digest() -> str:
+    """A digest of the code that corrupts (this module and the weather physics it reuses)."""
+    here = Path(__file__).resolve().parent
+    h = hashlib.sha256()
+    for f in (here / "corruptions.py", here / "synth" / "weather.py", here / "synth" / "raycast.py"):
+        h.update(f.read_bytes())
+    return h.hexdigest()[:16]
+
+
+def _names(corruptions: Sequence[str] | None, severities: Sequence[str]) -> list[str]:
+    names = list(CORRUPTIONS) if corruptions is None else [CORRUPTIONS.get(c).name for c in corruptions]
+    bad = [s for s in severities if s not in SEVERITIES]
+    if bad:
+        raise StfbenchError(f"severity {bad[0]!r}: expected one of {', '.join(SEVERITIES)}")
+    if not names or not severities:
+        raise StfbenchError("a corrupted tree needs at least one corruption and one severity")
+    return names
+
+
+def write_tree(
+    scans: Sequence[Scan], out: str | Path, seed: int = 0, *, corruptions: Sequence[str] | None = None,
+    severities: Sequence[str] = SEVERITIES, source: str = "", label_map: str = "semantickitti",
+    force: bool = False, progress: Callable[[int, int], None] | None = None,
+) -> Path:  # fmt: skip
+    """Write the corrupted tree of ``scans`` (clear, labelled, with raw SemanticKITTI ids) to ``out`` (module
+    docstring): scan ``k`` becomes ``08/NNNNNN`` (``k`` zero-padded) of ``clean`` and of every level. The
+    tree is written to a temporary folder and renamed, so an interrupted run leaves nothing; an ``out``
+    that holds files is refused unless ``force``."""
+    from . import __version__
+    from .datasets import SemanticKITTI
+    from .formats import AtomicTree
+
+    names = _names(corruptions, severities)
+    if not len(scans):
+        raise StfbenchError("no scans to corrupt")
+    levels = [(name, severity) for name in names for severity in severities]
+    total, done = (len(levels) + 1) * len(scans), 0
+    with AtomicTree(out, force) as tmp:
+        for k, scan in enumerate(scans):
+            if scan.raw_labels is None:
+                raise StfbenchError(f"scan {scan.scan_id}: a corrupted tree needs labelled scans")
+            SemanticKITTI.write(tmp / "clean", replace(scan, scan_id=f"08/{k:06d}"))
+            done += 1
+            if progress:
+                progress(done, total)
+        for name, severity in levels:
+            for k, scan in enumerate(scans):
+                bad = CORRUPTIONS[name](scan, severity, scan_rng(seed, name, severity, k), label_map)
+                SemanticKITTI.write(tmp / name / severity, replace(bad, scan_id=f"08/{k:06d}"))
+                done += 1
+                if progress:
+                    progress(done, total)
+        manifest = {
+            "format": TREE_FORMAT, "source": source, "seed": int(seed), "scans": [s.scan_id for s in scans],
+            "corruptions": {n: {sev: _plain(CORRUPTIONS[n].levels[sev]) for sev in severities} for n in names},
+            "severities": list(severities), "code": code_digest(), "stfbench": __version__,
+        }  # fmt: skip
+        (tmp / MANIFEST).write_text(json.dumps(manifest, indent=1) + "\n")
+    return Path(out)
+
+
+def _plain(value: Any) -> Any:
+    return value.tolist() if isinstance(value, np.ndarray) else value
+
+
+@dataclass(frozen=True)
+class CorruptedTree:
+    """A tree :func:`write_tree` wrote, opened by :func:`open_tree`: its manifest and its levels."""
+
+    root: Path
+    manifest: Mapping[str, Any]
+
+    @property
+    def corruptions(self) -> list[str]:
+        return list(self.manifest["corruptions"])
+
+    @property
+    def severities(self) -> list[str]:
+        return list(self.manifest["severities"])
+
+    @property
+    def levels(self) -> list[tuple[str, str]]:
+        return [(c, s) for c in self.corruptions for s in self.severities]
+
+    def open(self, corruption: str | None = None, severity: str | None = None):
+        """The clean scans (no arguments) or one level, as a SemanticKITTI val split (sequence 08)."""
+        from .datasets import SemanticKITTI
+
+        folder = self.root / "clean" if corruption is None else self.root / corruption / str(severity)
+        data = SemanticKITTI(folder, "val")
+        if len(data) != len(self.manifest["scans"]):
+            raise StfbenchError(f"{folder}: {len(data)} scans, the manifest lists {len(self.manifest['scans'])}; "
+                                "the tree is incomplete: write it again with stfbench corrupt --force")  # fmt: skip
+        return data
+
+
+def open_tree(root: str | Path) -> CorruptedTree:
+    """The corrupted tree at ``root``; an error naming the file where it is not one."""
+    root = Path(root)
+    path = root / MANIFEST
+    if not path.is_file():
+        raise StfbenchError(f"{root}: not a corrupted tree (no {MANIFEST}); write one with `stfbench corrupt`")
+    try:
+        manifest = json.loads(path.read_text())
+    except (OSError, ValueError) as err:
+        raise StfbenchError(f"{path}: cannot be read as a manifest ({err})") from None
+    if not isinstance(manifest, dict) or manifest.get("format") != TREE_FORMAT:
+        raise StfbenchError(f"{path}: not a {TREE_FORMAT} manifest")
+    unknown = [c for c in manifest.get("corruptions", {}) if c not in CORRUPTIONS]
+    if unknown:
+        raise StfbenchError(f"{path}: unknown corruption {unknown[0]!r}; valid: {', '.join(CORRUPTIONS)}")
+    return CorruptedTree(root, manifest)

@@ -1,6 +1,7 @@
 """Figures of a study (PNG, matplotlib): per-class IoU bars per method, mIoU bars per weather, mIoU per
-ablation row, and the qualitative figure of the paper's Figure 5 (one street in each weather: ground
-truth, source-only and lga in bird's-eye view with the SemanticKITTI palette). Bars are means over
+ablation row, the robustness heat map (mIoU drop per method and corruption), and the qualitative figure
+of the paper's Figure 5 (one street in each weather: ground truth, source-only and lga in bird's-eye
+view with the SemanticKITTI palette). Bars are means over
 seeds with the sample standard deviation as error bars; the measured rows only, never published ones.
 """
 
@@ -83,6 +84,29 @@ def study_figures(tables: Mapping[str, list[Table]], out_dir: Path) -> list[Path
                     )
                 )
     return out
+
+
+def robustness_heatmap(table, out: Path) -> Path:
+    """A heat map of the robustness table (:mod:`stfbench.tables.robustness`): per method and corruption,
+    the drop from the clean mIoU to the corruption's mIoU (mean of its severities), in points, mean over
+    seeds; darker is a larger drop."""
+    from .tables.robustness import LABELS
+
+    plt = _figure()
+    drops = np.array([[ln.clean.mean - ln.miou[c].mean for c in table.corruptions] for ln in table.lines])
+    fig, ax = plt.subplots(figsize=(1.0 + 0.9 * len(table.corruptions), 0.9 + 0.32 * len(table.lines)), dpi=110)
+    image = ax.imshow(drops, cmap="Reds", aspect="auto", vmin=min(0.0, float(np.nanmin(drops))))
+    for (i, j), v in np.ndenumerate(drops):
+        dark = v > 0.6 * np.nanmax(drops)
+        ax.text(j, i, f"{v:.1f}", ha="center", va="center", fontsize=7, color="white" if dark else "black")
+    ax.set_xticks(range(len(table.corruptions)), [LABELS.get(c, c) for c in table.corruptions], rotation=35,
+                  ha="right", fontsize=8)  # fmt: skip
+    ax.set_yticks(range(len(table.lines)), [ln.label for ln in table.lines], fontsize=8)
+    fig.colorbar(image, ax=ax, label="clean mIoU − corrupted mIoU (points)")
+    ax.set_title(f"mIoU drop per corruption (mean of {len(table.severities)} severities), seeds "
+                 f"{', '.join(map(str, table.seeds))}", fontsize=9)  # fmt: skip
+    fig.tight_layout()
+    return _save(fig, out, plt)
 
 
 def qualitative(checkpoints: Iterable[tuple[str, Path]], out: Path, seed: int = 0, layout: str | None = None) -> Path:

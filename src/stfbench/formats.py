@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import glob
 import os
+import shutil
 import tempfile
 from pathlib import Path
 
@@ -167,3 +168,39 @@ def encode_kitti_label(raw: np.ndarray, instance: np.ndarray | None) -> np.ndarr
     if instance is None:
         return raw
     return (np.asarray(instance, dtype=np.uint32) << np.uint32(16)) | raw
+
+
+class AtomicTree:
+    """A folder tree being written to a temporary folder beside ``out``, renamed into place on success (an
+    interrupted write leaves nothing); an ``out`` that holds files is refused unless ``force``."""
+
+    def __init__(self, out: str | Path, force: bool):
+        from .errors import StfbenchError
+
+        self.out = Path(out)
+        if self.out.exists() and not self.out.is_dir():
+            raise StfbenchError(f"{self.out}: exists and is not a folder")
+        if self.out.is_dir() and any(self.out.iterdir()) and not force:
+            raise StfbenchError(f"{self.out}: folder is not empty (pass --force to replace it)")
+        try:
+            self.out.parent.mkdir(parents=True, exist_ok=True)
+            self.tmp = Path(tempfile.mkdtemp(prefix=f".{self.out.name}.", suffix=".partial", dir=self.out.parent))
+        except OSError as err:
+            raise StfbenchError(f"{self.out}: cannot write here ({err.strerror})") from None
+
+    def __enter__(self) -> Path:
+        self.tmp.chmod(DIR_MODE)  # mkdtemp makes it private; the finished tree is an ordinary folder (umask)
+        return self.tmp
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is not None:
+            shutil.rmtree(self.tmp, ignore_errors=True)
+            return
+        old = None
+        if self.out.exists():
+            old = self.out.with_name(f".{self.out.name}.old")
+            shutil.rmtree(old, ignore_errors=True)
+            self.out.rename(old)
+        self.tmp.rename(self.out)
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)

@@ -61,24 +61,31 @@ _RECORD_KEYS = ("config_hash", "config", "metrics", "confusion", "per_scan", "en
 _CONFIG_KEYS = ("method", "variant", "seed", "preset", "schedule", "backbone", "source", "target", "data")
 
 
-def read_record(path: Path) -> dict[str, Any]:
-    """The complete run record at ``path``, or an error saying why it is not one (unreadable, not JSON,
-    not an object, another format, not complete, missing keys)."""
+def read_complete(path: Path, fmt: str, what: str = "run record") -> dict[str, Any]:
+    """The JSON object at ``path`` if it is a complete ``what`` of format ``fmt``, else an error saying why
+    (unreadable, not JSON, not an object, another format, not complete)."""
     path = Path(path)
     try:
         record = json.loads(path.read_text())
     except OSError as err:
         raise StfbenchError(f"{path}: cannot read ({err.strerror or err})") from None
     except UnicodeDecodeError:
-        raise StfbenchError(f"{path}: not a run record (not UTF-8 text)") from None
+        raise StfbenchError(f"{path}: not a {what} (not UTF-8 text)") from None
     except ValueError as err:
-        raise StfbenchError(f"{path}: not a run record (invalid JSON: {err}; truncated?)") from None
+        raise StfbenchError(f"{path}: not a {what} (invalid JSON: {err}; truncated?)") from None
     if not isinstance(record, dict):
-        raise StfbenchError(f"{path}: not a run record (a JSON {type(record).__name__}, not an object)")
-    if record.get("format") != FORMAT:
-        raise StfbenchError(f"{path}: not a run record of format {FORMAT} (format {record.get('format')!r})")
+        raise StfbenchError(f"{path}: not a {what} (a JSON {type(record).__name__}, not an object)")
+    if record.get("format") != fmt:
+        raise StfbenchError(f"{path}: not a {what} of format {fmt} (format {record.get('format')!r})")
     if record.get("status") != "complete":
-        raise StfbenchError(f"{path}: an incomplete run record (status {record.get('status')!r})")
+        raise StfbenchError(f"{path}: an incomplete {what} (status {record.get('status')!r})")
+    return record
+
+
+def read_record(path: Path) -> dict[str, Any]:
+    """The complete run record at ``path``, or an error saying why it is not one (:func:`read_complete`,
+    then missing keys)."""
+    record = read_complete(path, FORMAT)
     missing = [k for k in _RECORD_KEYS if k not in record]
     config = record.get("config")
     if isinstance(config, dict):

@@ -72,7 +72,8 @@ class Cell:
 
 @dataclass(frozen=True)
 class Difference:
-    """Mean paired difference (percentage points) with its bootstrap interval and P(improvement)."""
+    """Mean paired difference (percentage points) with its 95 % interval (a bootstrap, or a paired t interval
+    for metrics kept per seed only) and P(improvement)."""
 
     mean: float
     low: float
@@ -172,6 +173,35 @@ def paired_difference(
     b = np.stack([baseline.matrices(k, weather) for k in common])
     return _bootstrap([[a, b]], lambda m: m[0][0] - m[0][1], protocol, weather != ALL, reps,
                       seed, common, scale=100.0)  # fmt: skip
+
+
+def paired_seed_difference(method: Cell, baseline: Cell, lower_is_better: bool = False) -> Difference:
+    """``method - baseline`` over their common seeds with a paired t interval (95 %), for metrics that are
+    kept per seed only (the robustness records: :mod:`stfbench.robustness`).
+
+    With ``d_k`` the per-seed differences, ``n`` seeds, ``s`` their sample sd: ``mean(d) -/+ t_{0.975,
+    n-1} s / sqrt(n)``; ``P(improvement)`` is ``P(T > 0)`` for ``T ~ mean(d) + s / sqrt(n) t_{n-1}`` (the
+    t posterior of the mean under a flat prior), or ``P(T < 0)`` where lower is better. One seed gives no
+    interval (NaN)."""
+    from scipy import stats as sps
+
+    at = dict(zip(baseline.seeds, baseline.values, strict=True))
+    common = [k for k in method.seeds if k in at]
+    d = np.array([v - at[k] for k, v in zip(method.seeds, method.values, strict=True) if k in at])
+    if not len(d):
+        return Difference(math.nan, math.nan, math.nan, math.nan, ())
+    mean = float(d.mean())
+    if len(d) < 2:
+        return Difference(mean, math.nan, math.nan, math.nan, tuple(common))
+    se = float(d.std(ddof=1)) / math.sqrt(len(d))
+    if se == 0:
+        low = high = mean
+        p_up = 1.0 if mean > 0 else 0.0 if mean < 0 else 0.5
+    else:
+        half = float(sps.t.ppf(0.975, len(d) - 1)) * se
+        low, high = mean - half, mean + half
+        p_up = float(sps.t.cdf(mean / se, len(d) - 1))
+    return Difference(mean, low, high, 1.0 - p_up if lower_is_better else p_up, tuple(common))
 
 
 def resilience(runs: Runs, reference: str, protocol: str = "semantickitti") -> Cell:

@@ -28,8 +28,6 @@ beside it records the drawn severity of each scan (SemanticSTF has no such file;
 
 from __future__ import annotations
 
-import shutil
-import tempfile
 import zlib
 from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
@@ -38,7 +36,7 @@ import numpy as np
 
 from ..datasets import SemanticKITTI, SemanticSTF, SynLiDAR
 from ..errors import StfbenchError
-from ..formats import DIR_MODE, write_bytes_atomic
+from ..formats import AtomicTree, write_bytes_atomic
 from ..scan import Scan
 from ..taxonomy import SEMANTICSTF_INVALID, WEATHERS, get_label_map
 from .raycast import Sweep, sweep
@@ -104,39 +102,6 @@ def simulate(domain: str, seed: int, k: int, sensor: Sensor | None = None) -> tu
     return sweep(scene, sensor or get_sensor(sensor_name), rng), scene.layout
 
 
-class _Tree:
-    """A tree being written to a temporary folder beside ``out``, renamed into place on success."""
-
-    def __init__(self, out: str | Path, force: bool):
-        self.out = Path(out)
-        if self.out.exists() and not self.out.is_dir():
-            raise StfbenchError(f"{self.out}: exists and is not a folder")
-        if self.out.is_dir() and any(self.out.iterdir()) and not force:
-            raise StfbenchError(f"{self.out}: folder is not empty (pass --force to replace it)")
-        try:
-            self.out.parent.mkdir(parents=True, exist_ok=True)
-            self.tmp = Path(tempfile.mkdtemp(prefix=f".{self.out.name}.", suffix=".partial", dir=self.out.parent))
-        except OSError as err:
-            raise StfbenchError(f"{self.out}: cannot write here ({err.strerror})") from None
-
-    def __enter__(self) -> Path:
-        self.tmp.chmod(DIR_MODE)  # mkdtemp makes it private; the finished tree is an ordinary folder (umask)
-        return self.tmp
-
-    def __exit__(self, exc_type, exc, tb) -> None:
-        if exc_type is not None:
-            shutil.rmtree(self.tmp, ignore_errors=True)
-            return
-        old = None
-        if self.out.exists():
-            old = self.out.with_name(f".{self.out.name}.old")
-            shutil.rmtree(old, ignore_errors=True)
-            self.out.rename(old)
-        self.tmp.rename(self.out)
-        if old is not None:
-            shutil.rmtree(old, ignore_errors=True)
-
-
 def _check_count(scans: int) -> None:
     if not isinstance(scans, int) or scans < 1 or scans > MAX_SCANS:
         raise StfbenchError(f"--scans must be a whole number from 1 to {MAX_SCANS}, got {scans}")
@@ -167,7 +132,7 @@ def write_semantickitti(
     dev = _sensor("semantickitti", sensor)
     n_val = max(1, scans // 5) if scans >= 2 else 0
     n_val = _split_sizes(scans, splits, {"train": scans - n_val, "val": n_val})["val"]
-    with _Tree(out, force) as tmp:
+    with AtomicTree(out, force) as tmp:
         for k in range(scans):
             split, seq, frame = ("val", "08", k - (scans - n_val)) if k >= scans - n_val else ("train", "00", k)
             s, _ = simulate("semantickitti", seed, SPLIT_OFFSET[split] + frame, dev)
@@ -189,7 +154,7 @@ def write_synlidar(
     if val_scans > 5000:
         raise StfbenchError(f"at most 5000 held-out SynLiDAR-like scans (sequences 50-99), got {val_scans}")
     dev = _sensor("synlidar", sensor)
-    with _Tree(out, force) as tmp:
+    with AtomicTree(out, force) as tmp:
         for k in range(scans):
             split, j, first = ("val", k - (scans - val_scans), 50) if k >= scans - val_scans else ("train", k, 0)
             s, _ = simulate("synlidar", seed, SPLIT_OFFSET[split] + j, dev)
@@ -222,7 +187,7 @@ def write_semanticstf(
     specs = {w: get_weather(w) for w in weathers}
     fixed = {w: get_weather(w).check(v) for w, v in (severity or {}).items()}
     dev = _sensor("semanticstf", sensor)
-    with _Tree(out, force) as tmp:
+    with AtomicTree(out, force) as tmp:
         lists: dict[str, dict[str, str]] = {split: {} for split in SemanticSTF.SPLITS}
         log = ["scan,weather,severity,layout,points,dropped,replaced,created"]
         for n, (split, j) in enumerate(stf_splits(scans, splits)):
@@ -261,7 +226,7 @@ def write_stf_clear(
     _check_count(scans)
     _split_sizes(scans, splits, {"val": scans})
     dev = _sensor("semanticstf", sensor)
-    with _Tree(out, force) as tmp:
+    with AtomicTree(out, force) as tmp:
         for j in range(scans):
             clear, _ = simulate("semanticstf", seed, SPLIT_OFFSET["val"] + j, dev)
             SemanticKITTI.write(tmp, Scan(clear.points, raw_labels=clear.raw.astype(np.uint32),

@@ -475,11 +475,12 @@ def render(tables: list[Table], fmt: str, reported: bool = True) -> str:
     return {"markdown": markdown, "latex": latex, "csv": csv_text}[fmt](tables)
 
 
-def write_all(name: str, tables: list[Table], out_dir: Path) -> list[Path]:
-    """``out_dir/NAME.{md,tex,csv,json}``, each written atomically."""
+def write_all(name: str, tables: Any, out_dir: Path, render_as=None) -> list[Path]:
+    """``out_dir/NAME.{md,tex,csv,json}``, each written atomically; ``render_as(tables, fmt)`` renders
+    (default :func:`render`; the robustness table has its own)."""
     paths = []
     for fmt, ext in (("markdown", "md"), ("latex", "tex"), ("csv", "csv"), ("json", "json")):
         path = Path(out_dir) / f"{name}.{ext}"
-        write_bytes_atomic(path, render(tables, fmt).encode())
+        write_bytes_atomic(path, (render_as or render)(tables, fmt).encode())
         paths.append(path)
     return paths

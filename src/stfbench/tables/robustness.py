@@ -1,0 +1,251 @@
+"""The robustness table (``stfbench table robustness``): one row per method of the ``compare`` study, a
+column per corruption, mCE and mRR (:mod:`stfbench.robustness` gives the formulas), mean ± sample sd over
+seeds, with paired t intervals against the baseline (``Source-only``), in Markdown, LaTeX, CSV and JSON.
+
+Three blocks: corruption errors ``CE_i`` with mCE and mRR (the Robo3D summary); each corruption's mIoU
+(mean of its severities) beside the clean mIoU; resilience rates ``RR_i``. The JSON also holds every
+corruption and severity's mIoU cell.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..errors import StfbenchError
+from ..stats import Cell, Difference, paired_seed_difference
+from ..studies import STUDIES, Study
+from .render import _pm, _tex_block
+
+NAME = "robustness"
+LABELS = {"fog": "Fog", "wet_ground": "Wet ground", "snow": "Snow", "motion_blur": "Motion blur",
+          "beam_missing": "Beam missing", "crosstalk": "Crosstalk", "incomplete_echo": "Incomplete echo",
+          "cross_sensor": "Cross-sensor"}  # fmt: skip
+
+
+@dataclass
+class RobustLine:
+    label: str
+    variant: str
+    clean: Cell  # clean mIoU, %
+    ce: dict[str, Cell]  # CE_i, %
+    mce: Cell
+    mce_diff: Difference | None  # mCE - the baseline's (lower is better); None for the baseline
+    rr: dict[str, Cell]  # RR_i, %
+    mrr: Cell
+    mrr_diff: Difference | None
+    miou: dict[str, Cell]  # each corruption's mIoU, mean over its severities, %
+    levels: dict[tuple[str, str], Cell]  # (corruption, severity) -> mIoU, %
+
+
+@dataclass
+class RobustnessTable:
+    title: str
+    preset: str
+    tree: dict[str, Any]  # name, digest, source, seed, number of scans
+    baseline: str
+    corruptions: list[str]
+    severities: list[str]
+    lines: list[RobustLine]
+    missing: list[str] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def seeds(self) -> tuple[int, ...]:
+        return tuple(sorted({s for line in self.lines for s in line.mce.seeds}))
+
+
+def _cell(values: dict[int, float]) -> Cell:
+    seeds = sorted(values)
+    return Cell(tuple(100 * float(values[k]) for k in seeds), tuple(seeds))
+
+
+def build(
+    robustness_dir: Path = Path("results/robustness"), preset: str = "cpu", tree: str = "synthetic-kitti-c",
+    protocol: str = "semantickitti", study: Study | None = None,
+) -> RobustnessTable:  # fmt: skip
+    """The robustness table of the ``compare`` study's rows from the records under
+    ``robustness_dir/tree/preset``; an error naming the folder where the baseline has none."""
+    from .. import robustness as rb
+    from .build import _variant
+
+    study = study or STUDIES["compare"]
+    folder = Path(robustness_dir) / tree / preset
+    rows, missing = [], []
+    for row in study.rows:
+        records = rb.load_robustness(folder / _variant(row))
+        (rows.append((row.label, _variant(row), records)) if records else missing.append(row.label))
+    base = next((r for r in rows if r[0] == study.baseline), None)
+    if base is None:
+        raise StfbenchError(f"no robustness records of the baseline {study.baseline} under {folder}: run "
+                            f"`stfbench robustness --preset {preset}` (or `nox -s robustness`) first")  # fmt: skip
+    digests = {(label, k): r["tree"]["digest"] for label, _, recs in rows for k, r in recs.items()}
+    first = base[2][min(base[2])]
+    if len(set(digests.values())) > 1:
+        odd = sorted(f"{label} seed {k}" for (label, k), d in digests.items() if d != first["tree"]["digest"])
+        raise StfbenchError(f"{folder}: records of different corrupted trees cannot share a table ({', '.join(odd)}); "
+                            "evaluate them again with `stfbench robustness --force`")  # fmt: skip
+    corruptions = list(first["levels"])
+    severities = list(first["levels"][corruptions[0]])
+    base_mce = _cell(dict.fromkeys(base[2], 1.0))
+    base_mrr = _cell({k: float(np.mean(list(rb.resilience_rates(r, protocol).values()))) for k, r in base[2].items()})
+    lines = []
+    for label, variant, recs in rows:
+        paired = {k: r for k, r in recs.items() if k in base[2]}
+        ce = {k: rb.corruption_errors(r, base[2][k], protocol) for k, r in paired.items()}
+        rr = {k: rb.resilience_rates(r, protocol) for k, r in recs.items()}
+        mce = _cell({k: float(np.mean(list(v.values()))) for k, v in ce.items()})
+        mrr = _cell({k: float(np.mean(list(v.values()))) for k, v in rr.items()})
+        is_base = label == study.baseline
+        level = {(c, s): _cell({k: rb.level_miou(r, c, s, protocol) for k, r in recs.items()})
+                 for c in corruptions for s in severities}  # fmt: skip
+        lines.append(RobustLine(
+            label, variant, _cell({k: rb.level_miou(r, protocol=protocol) for k, r in recs.items()}),
+            {c: _cell({k: v[c] for k, v in ce.items()}) for c in corruptions}, mce,
+            None if is_base else paired_seed_difference(mce, base_mce, lower_is_better=True),
+            {c: _cell({k: v[c] for k, v in rr.items()}) for c in corruptions}, mrr,
+            None if is_base else paired_seed_difference(mrr, base_mrr),
+            {c: _cell({k: float(np.mean([rb.level_miou(r, c, s, protocol) for s in severities]))
+                       for k, r in recs.items()}) for c in corruptions},
+            level,
+        ))  # fmt: skip
+    info = {"name": tree, "digest": first["tree"]["digest"], "source": first["tree"].get("source"),
+            "seed": first["tree"].get("seed"), "scans": len(first["tree"].get("scans", []))}  # fmt: skip
+    title = f"Robustness to Robo3D's corruptions: {study.title.split(' (')[0]} models on {tree}"
+    return RobustnessTable(title, preset, info, study.baseline, corruptions, severities, lines, missing)
+
+
+# -- rendering ---------------------------------------------------------------------------------------
+
+
+def _diff(d: Difference | None, lower_is_better: bool = False) -> list[str]:
+    if d is None:
+        return ["baseline", ""]
+    if math.isnan(d.low):
+        return [f"{d.mean:+.1f}" if not math.isnan(d.mean) else "-", ""]
+    better = d.high < 0 if lower_is_better else d.low > 0
+    mark = (" ▲" if better else " ▼") if d.significant else ""
+    return [f"{d.mean:+.1f} [{d.low:+.1f}, {d.high:+.1f}]{mark}", f"{d.p_improvement:.2f}"]
+
+
+def caption(t: RobustnessTable) -> str:
+    return (
+        f"{t.title}. Preset `{t.preset}`, seeds {', '.join(map(str, t.seeds))} (mean ± sample sd over seeds), "
+        f"{t.tree['scans']} held-out source scans of {t.tree['source']} corrupted at {', '.join(t.severities)} "
+        f"(tree seed {t.tree['seed']}, digest {t.tree['digest']}). CE_i = Σ_l (1 − mIoU_l) / Σ_l (1 − mIoU_l of "
+        f"{t.baseline}, same seed), mCE its mean over corruptions (lower is better; {t.baseline} is 100); "
+        "RR_i = mean_l mIoU_l / clean mIoU, mRR its mean (higher is better); in %. Δ: paired difference "
+        f"against {t.baseline} over seeds with its 95 % t interval; ▲ better / ▼ worse only where it excludes 0"
+    )
+
+
+MIOU_NOTE = "mIoU per corruption (mean of its severities) beside the clean mIoU, in % (mean ± sd over seeds)"
+RR_NOTE = "Resilience rate RR_i per corruption and mRR, in % (mean ± sd over seeds)"
+
+
+def blocks(t: RobustnessTable) -> list[tuple[str, list[str], list[list[str]]]]:
+    """The three blocks as ``(caption, header, rows)`` of text cells, shared by Markdown and LaTeX."""
+    names = [LABELS.get(c, c) for c in t.corruptions]
+    head = ["method", "clean mIoU", *[f"CE {n}" for n in names], "mCE", f"Δ mCE vs {t.baseline} [95% CI]",
+            "P(better)", "mRR", f"Δ mRR vs {t.baseline} [95% CI]", "P(better)"]  # fmt: skip
+    rows = [[ln.label, _pm(ln.clean), *[_pm(ln.ce[c]) for c in t.corruptions], _pm(ln.mce),
+             *_diff(ln.mce_diff, True), _pm(ln.mrr), *_diff(ln.mrr_diff)] for ln in t.lines]  # fmt: skip
+    miou = [[ln.label, _pm(ln.clean), *[_pm(ln.miou[c]) for c in t.corruptions]] for ln in t.lines]
+    rr = [[ln.label, *[_pm(ln.rr[c]) for c in t.corruptions], _pm(ln.mrr)] for ln in t.lines]
+    return [(caption(t), head, rows), (MIOU_NOTE, ["method", "clean", *names], miou),
+            (RR_NOTE, ["method", *names, "mRR"], rr)]  # fmt: skip
+
+
+def markdown(t: RobustnessTable) -> str:
+    from tabulate import tabulate
+
+    out = []
+    for k, (text, head, rows) in enumerate(blocks(t)):
+        out.append(f"**{text}**\n" if k == 0 else f"\n*{text}*\n")
+        out.append(tabulate(rows, headers=head, tablefmt="github", disable_numparse=True))
+        if k == 0:
+            if t.missing:
+                out.append(f"\nNot evaluated yet: {', '.join(t.missing)}.")
+            out += [f"\n{note}" for note in t.notes]
+    return "\n".join(out).rstrip() + "\n"
+
+
+def latex(t: RobustnessTable) -> str:
+    return "\n\n".join(_tex_block(text, head, rows) for text, head, rows in blocks(t)) + "\n"
+
+
+def _c(cell: Cell) -> dict[str, Any]:
+    return {"mean": None if not cell.n else cell.mean, "sd": None if cell.n < 2 else cell.sd,
+            "per_seed": list(cell.values), "seeds": list(cell.seeds)}  # fmt: skip
+
+
+def _d(d: Difference | None) -> dict[str, Any] | None:
+    if d is None:
+        return None
+    num = lambda x: None if math.isnan(x) else x  # noqa: E731
+    return {"mean": num(d.mean), "ci_low": num(d.low), "ci_high": num(d.high), "p_improvement": num(d.p_improvement),
+            "seeds": list(d.seeds), "interval": "paired t, 95 %"}  # fmt: skip
+
+
+def as_json(t: RobustnessTable) -> dict[str, Any]:
+    return {
+        "table": NAME, "title": t.title, "caption": caption(t), "preset": t.preset, "tree": t.tree,
+        "baseline": t.baseline, "corruptions": t.corruptions, "severities": t.severities, "unit": "percent",
+        "rows": [{"method": ln.label, "variant": ln.variant, "clean_miou": _c(ln.clean),
+                  "ce": {c: _c(v) for c, v in ln.ce.items()}, "mce": _c(ln.mce), "mce_diff": _d(ln.mce_diff),
+                  "rr": {c: _c(v) for c, v in ln.rr.items()}, "mrr": _c(ln.mrr), "mrr_diff": _d(ln.mrr_diff),
+                  "miou": {c: _c(v) for c, v in ln.miou.items()},
+                  "levels": {c: {s: _c(ln.levels[c, s]) for s in t.severities} for c in t.corruptions}}
+                 for ln in t.lines],
+        "missing": t.missing, "notes": t.notes,
+    }  # fmt: skip
+
+
+def csv_text(t: RobustnessTable) -> str:
+    """Long form: one line per method, block and column (``ce``, ``rr``, ``miou``, ``level``, ``summary``)."""
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(["table", "block", "method", "variant", "column", "severity", "mean", "sd", "n", "per_seed", "seeds",
+                "diff", "ci_low", "ci_high", "p_improvement"])  # fmt: skip
+    num = lambda x: "" if math.isnan(x) else f"{x:.4f}"  # noqa: E731
+
+    def row(block, ln, column, cell, severity="", d=None):
+        diff = ["", "", "", ""] if d is None else [num(d.mean), num(d.low), num(d.high), num(d.p_improvement)]
+        w.writerow([NAME, block, ln.label, ln.variant, column, severity, num(cell.mean), num(cell.sd), cell.n,
+                    ";".join(f"{x:.4f}" for x in cell.values), ";".join(map(str, cell.seeds)), *diff])  # fmt: skip
+
+    for ln in t.lines:
+        row("summary", ln, "clean_miou", ln.clean)
+        row("summary", ln, "mce", ln.mce, d=ln.mce_diff)
+        row("summary", ln, "mrr", ln.mrr, d=ln.mrr_diff)
+        for c in t.corruptions:
+            row("ce", ln, c, ln.ce[c])
+            row("rr", ln, c, ln.rr[c])
+            row("miou", ln, c, ln.miou[c])
+            for s in t.severities:
+                row("level", ln, c, ln.levels[c, s], s)
+    return buf.getvalue()
+
+
+def render(t: RobustnessTable, fmt: str) -> str:
+    from .render import FORMATS
+
+    if fmt not in FORMATS:
+        raise StfbenchError(f"--format {fmt!r}: expected one of {', '.join(FORMATS)}")
+    if fmt == "json":
+        return json.dumps(as_json(t), indent=1, ensure_ascii=False) + "\n"
+    return {"markdown": markdown, "latex": latex, "csv": csv_text}[fmt](t)
+
+
+def write_all(t: RobustnessTable, out_dir: Path) -> list[Path]:
+    """``out_dir/robustness.{md,tex,csv,json}``, each written atomically."""
+    from .render import write_all as write
+
+    return write(NAME, t, out_dir, render)

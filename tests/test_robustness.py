@@ -1,0 +1,139 @@
+"""Robustness in Robo3D's protocol (issue #16): the corrupted tree from the command line, saved models
+evaluated on it with no training, mCE and mRR as their equations say, the table in four formats."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from stfbench import robustness as rb
+from stfbench.cli import main
+from stfbench.corruptions import CORRUPTIONS, Corruption
+from stfbench.engine import presets
+from stfbench.stats import Cell, paired_seed_difference
+
+TINY = presets.Preset("tiny", "unit tests", 4, 4, 2, batch_size=2, iterations=4, checkpoint_every=4,
+                      backbone_params={"width": 256, "channels": 4})  # fmt: skip
+
+
+def _record(clean: float, levels: dict[str, list[float]]) -> dict:
+    """A robustness record whose every part has the given mIoU: each of the 19 classes has IoU ``q``, with
+    ``t`` of its 1000 points right and the rest taken for the next class, so ``q = t / (t + 2 (1000 - t))``."""
+
+    def part(q: float) -> dict:
+        t = round(2000 * q / (1 + q))
+        cm = np.diag(np.full(19, t)) + np.roll(np.diag(np.full(19, 1000 - t)), 1, axis=1)  # cm[pred, gt]
+        return {"confusion": cm.tolist()}
+
+    sev = ("light", "moderate", "heavy")
+    return {"clean": part(clean), "levels": {c: dict(zip(sev, map(part, v), strict=True)) for c, v in levels.items()}}
+
+
+def test_ce_and_rr_are_robo3ds_ratios_and_the_baseline_scores_100():
+    base = _record(0.9, {"fog": [0.8, 0.7, 0.6], "snow": [0.9, 0.9, 0.6]})
+    model = _record(0.95, {"fog": [0.9, 0.85, 0.8], "snow": [0.9, 0.9, 0.6]})
+    assert rb.level_miou(base) == pytest.approx(0.9, abs=1e-3)
+    ce = rb.corruption_errors(model, base)
+    assert ce["fog"] == pytest.approx((0.1 + 0.15 + 0.2) / (0.2 + 0.3 + 0.4), abs=1e-3) and ce["snow"] == 1.0
+    assert rb.mce(model, base) == pytest.approx((ce["fog"] + 1.0) / 2)
+    assert rb.mce(base, base) == 1.0  # the baseline against itself: 100 %
+    rr = rb.resilience_rates(model)
+    assert rr["fog"] == pytest.approx(0.85 / 0.95, abs=1e-3) and rb.mrr(model) == pytest.approx(
+        (0.85 / 0.95 + 0.8 / 0.95) / 2, abs=1e-3)  # fmt: skip
+    unchanged = _record(0.7, {"fog": [0.7] * 3, "snow": [0.7] * 3})
+    assert rb.mrr(unchanged) == 1.0
+
+
+def test_the_paired_seed_interval_is_a_t_interval_and_says_which_way_is_better():
+    a, b = Cell((10.0, 12.0, 14.0), (0, 1, 2)), Cell((9.0, 10.0, 11.0), (0, 1, 2))
+    d = paired_seed_difference(a, b)  # differences 1, 2, 3: mean 2, sd 1, t(0.975, 2) = 4.303
+    assert (d.mean, d.low, d.high) == pytest.approx((2.0, 2 - 4.303 / 3**0.5, 2 + 4.303 / 3**0.5), abs=1e-3)
+    assert d.p_improvement > 0.9 and paired_seed_difference(a, b, lower_is_better=True).p_improvement < 0.1
+    one = paired_seed_difference(Cell((1.0,), (0,)), b)
+    assert one.mean == -8.0 and np.isnan(one.low)
+
+
+@pytest.fixture(scope="module")
+def study(tmp_path_factory):
+    """Two methods, two seeds, trained once on the tiny preset; their robustness on the default tree."""
+    mp = pytest.MonkeyPatch()
+    root = tmp_path_factory.mktemp("robustness")
+    mp.setitem(presets.PRESETS, "tiny", TINY)
+    mp.setenv("STFBENCH_CACHE", str(root / "cache"))
+    mp.chdir(root)
+    assert main(["run", "--method", "source_only", "dropout", "--preset", "tiny", "--seeds", "0", "1"]) == 0
+    args = ["robustness", "--preset", "tiny", "--seeds", "0", "1"]
+    assert main(args) == 0
+    yield root, args
+    mp.undo()
+
+
+def test_robustness_evaluates_the_saved_models_and_writes_the_table_and_heat_map(study, capsys):
+    root, args = study
+    records = sorted((root / "results/robustness/synthetic-kitti-c/tiny").rglob("seed*.json"))
+    assert [p.relative_to(root / "results/robustness/synthetic-kitti-c/tiny").as_posix() for p in records] == [
+        "dropout/seed0.json", "dropout/seed1.json", "source_only/seed0.json", "source_only/seed1.json"]  # fmt: skip
+    rec = rb.read_robustness(records[2])
+    run = json.loads((root / "results/runs/synthetic-kitti-to-synthetic-stf/tiny/source_only/seed0.json").read_text())
+    assert rec["run_hash"] == run["config_hash"] and set(rec["levels"]) == set(CORRUPTIONS)
+    assert rec["clean"]["confusion"] == run["source_val"]["confusion"]  # the clean scans are the in-domain ones
+    assert all(rec["levels"][c][s]["scans"] == 2 for c in CORRUPTIONS for s in ("light", "moderate", "heavy"))
+    for ext in ("md", "tex", "csv", "json"):
+        assert (root / f"results/tables/tiny/robustness.{ext}").stat().st_size > 0
+    assert (root / "results/figures/tiny/robustness.png").stat().st_size > 0
+    table = json.loads((root / "results/tables/tiny/robustness.json").read_text())
+    (base,) = [r for r in table["rows"] if r["method"] == "Source-only"]
+    assert base["mce"]["per_seed"] == [100.0, 100.0] and base["mce_diff"] is None
+    capsys.readouterr()
+    assert main(args) == 0  # nothing is evaluated twice
+    assert "4 evaluated before, 0 to evaluate" in capsys.readouterr().out
+    assert main(["table", "robustness", "--preset", "tiny", "--format", "csv"]) == 0
+    assert "robustness,summary,Dropout,dropout,mce" in capsys.readouterr().out
+
+
+def test_an_unchanged_tree_has_an_mrr_of_100(study, monkeypatch):
+    root, _ = study
+    unchanged = Corruption("unchanged", lambda scan, value, rng: scan, dict.fromkeys(("light", "heavy"), 0))
+    monkeypatch.setitem(CORRUPTIONS, "unchanged", unchanged)
+    tree = root / "unchanged-tree"
+    assert main(["corrupt", str(tree), "--preset", "tiny", "--corruptions", "unchanged",
+                 "--severities", "light", "heavy"]) == 0  # fmt: skip
+    assert main(["robustness", "--tree", str(tree), "--preset", "tiny", "--seeds", "0", "--out", "unchanged",
+                 "--no-figures", "--tables", "unchanged-tables"]) == 0  # fmt: skip
+    table = json.loads((root / "unchanged-tables/robustness.json").read_text())
+    assert {r["method"]: r["mrr"]["per_seed"] for r in table["rows"]} == {"Source-only": [100.0], "Dropout": [100.0]}
+
+
+def test_missing_checkpoints_or_runs_are_one_line_naming_what_to_do(study, capsys):
+    root, _ = study
+    assert main(["robustness", "--preset", "tiny", "--seeds", "0", "--out", "elsewhere", "--checkpoints", "none"]) == 2
+    err = capsys.readouterr().err
+    assert "checkpoint none/" in err and "is not here" in err and "give --checkpoints" in err
+    assert main(["robustness", "--preset", "tiny", "--seeds", "7"]) == 2
+    assert "no tiny record of the baseline Source-only (seeds 7)" in capsys.readouterr().err
+    assert main(["corrupt", str(root / "c"), "--preset", "tiny", "--corruptions", "hail"]) == 2
+    assert "unknown corruption 'hail'; valid: fog, wet_ground" in capsys.readouterr().err
+    assert main(["corrupt", str(root / "a"), str(root / "b"), str(root / "c")]) == 2
+    assert "corrupt takes [ROOT] OUT, got 3 paths" in capsys.readouterr().err
+    assert main(["corrupt", str(root / "nowhere"), str(root / "c")]) == 2
+    assert "is not a folder" in capsys.readouterr().err
+
+
+def test_corrupt_writes_a_real_semantickitti_val_split_level_by_level(kitti_tiny, tmp_path, capsys):
+    from stfbench.corruptions import open_tree
+    from stfbench.datasets import SemanticKITTI
+
+    root = tmp_path / "kitti"
+    (root / "sequences").mkdir(parents=True)
+    (root / "sequences" / "08").symlink_to(kitti_tiny / "sequences" / "00")  # the real sample as the val split
+    out = tmp_path / "kitti-c"
+    assert main(["corrupt", str(root), str(out), "--corruptions", "motion_blur", "--severities", "light"]) == 0
+    assert "wrote 1 scans x 1 corruptions x 1 severities" in capsys.readouterr().out
+    tree = open_tree(out)
+    assert tree.manifest["source"] == f"semantickitti:{root}" and rb.tree_name(tree) == "semantickitti-c"
+    real, clean, blurred = SemanticKITTI(root, "val")[0], tree.open()[0], tree.open("motion_blur", "light")[0]
+    assert np.array_equal(clean.points, real.points) and np.array_equal(clean.raw_labels, real.raw_labels)
+    assert len(blurred) == len(real) and np.array_equal(blurred.labels, real.labels)
+    assert 0 < np.abs(blurred.points[:, :3] - real.points[:, :3]).max() < 1.0  # sigma 0.2 m: shift + jitter
