@@ -430,6 +430,21 @@ def test_kappa_scales_l_after_as_eq_5_writes_it():
     assert float(eq4) == pytest.approx(float(by_hand))  # (1/N) sum_i w_{y_i} CE_i
 
 
+def test_batch_class_weights_are_the_batchs_and_another_word_is_refused():
+    import torch
+
+    from stfbench.backbones import Output
+    from stfbench.errors import StfbenchError
+    from stfbench.methods import class_weights, cross_entropy
+
+    g = torch.Generator().manual_seed(0)
+    logits, labels = torch.randn(200, 19, generator=g), torch.randint(0, 19, (200,), generator=g)
+    out = Output(logits, None, torch.ones(200, dtype=torch.bool), torch.tensor([0, 200]))
+    assert float(cross_entropy(out, labels, "batch")) == float(cross_entropy(out, labels, class_weights(labels)))
+    with pytest.raises(StfbenchError, match="weight='bacth': expected a tensor of class weights, 'batch' or None"):
+        cross_entropy(out, labels, "bacth")
+
+
 def test_two_run_seeds_give_two_dqn_initialisations_and_one_seed_one():
     from stfbench.engine.run import Request, resolve
     from stfbench.engine.train import build as build_run

@@ -187,6 +187,8 @@ def cross_entropy(
     if not mask.any():
         return out.logits.sum() * 0.0
     if isinstance(weight, str):
+        if weight != "batch":
+            raise StfbenchError(f"cross_entropy weight={weight!r}: expected a tensor of class weights, 'batch' or None")
         weight = class_weights(labels[mask])
     if mean == "points":
         ce = F.cross_entropy(out.logits[mask], labels[mask], reduction="none")
