@@ -144,3 +144,17 @@ def test_a_folder_that_is_not_a_corrupted_tree_is_named(tmp_path):
     (tmp_path / "corruptions.json").write_text("{")
     with pytest.raises(StfbenchError, match="corruptions.json: cannot be read as a manifest"):
         open_tree(tmp_path)
+
+
+def test_the_tree_digest_is_its_contents_not_its_name_or_code(tmp_path, scan):
+    from stfbench.corruptions import open_tree, write_tree
+    from stfbench.robustness import tree_digest
+
+    a = open_tree(write_tree([scan], tmp_path / "a", corruptions=["motion_blur"], severities=["light"]))
+    b = open_tree(write_tree([scan], tmp_path / "b", corruptions=["motion_blur"], severities=["light"], name="x"))
+    assert a.manifest["name"] != b.manifest["name"] and tree_digest(a) == tree_digest(b)
+    label = tmp_path / "b/motion_blur/light/sequences/08/labels/000000.label"
+    raw = np.fromfile(label, np.uint32)
+    raw[0] ^= 1
+    raw.tofile(label)
+    assert tree_digest(open_tree(tmp_path / "b")) != tree_digest(a)

@@ -12,6 +12,7 @@ from stfbench import robustness as rb
 from stfbench.cli import main
 from stfbench.corruptions import CORRUPTIONS, Corruption
 from stfbench.engine import presets
+from stfbench.errors import StfbenchError
 from stfbench.stats import Cell, paired_seed_difference
 
 TINY = presets.Preset("tiny", "unit tests", 4, 4, 2, batch_size=2, iterations=4, checkpoint_every=4,
@@ -50,7 +51,9 @@ def test_the_paired_seed_interval_is_a_t_interval_and_says_which_way_is_better()
     a, b = Cell((10.0, 12.0, 14.0), (0, 1, 2)), Cell((9.0, 10.0, 11.0), (0, 1, 2))
     d = paired_seed_difference(a, b)  # differences 1, 2, 3: mean 2, sd 1, t(0.975, 2) = 4.303
     assert (d.mean, d.low, d.high) == pytest.approx((2.0, 2 - 4.303 / 3**0.5, 2 + 4.303 / 3**0.5), abs=1e-3)
-    assert d.p_improvement > 0.9 and paired_seed_difference(a, b, lower_is_better=True).p_improvement < 0.1
+    x = 2 * 3**0.5  # P(T > 0) for T ~ 2 + t_2 / sqrt 3 is the t_2 cdf at x, 1/2 + x / (2 sqrt(2 + x^2))
+    assert d.p_improvement == pytest.approx(0.5 + x / (2 * (2 + x * x) ** 0.5))
+    assert paired_seed_difference(a, b, lower_is_better=True).p_improvement == pytest.approx(1 - d.p_improvement)
     one = paired_seed_difference(Cell((1.0,), (0,)), b)
     assert one.mean == -8.0 and np.isnan(one.low)
 
@@ -93,17 +96,49 @@ def test_robustness_evaluates_the_saved_models_and_writes_the_table_and_heat_map
     assert "robustness,summary,Dropout,dropout,mce" in capsys.readouterr().out
 
 
-def test_an_unchanged_tree_has_an_mrr_of_100(study, monkeypatch):
+def test_an_unchanged_tree_has_an_mrr_of_100_and_another_tree_never_reuses_its_records(study, monkeypatch, capsys):
     root, _ = study
     unchanged = Corruption("unchanged", lambda scan, value, rng: scan, dict.fromkeys(("light", "heavy"), 0))
     monkeypatch.setitem(CORRUPTIONS, "unchanged", unchanged)
     tree = root / "unchanged-tree"
     assert main(["corrupt", str(tree), "--preset", "tiny", "--corruptions", "unchanged",
                  "--severities", "light", "heavy"]) == 0  # fmt: skip
-    assert main(["robustness", "--tree", str(tree), "--preset", "tiny", "--seeds", "0", "--out", "unchanged",
-                 "--no-figures", "--tables", "unchanged-tables"]) == 0  # fmt: skip
-    table = json.loads((root / "unchanged-tables/robustness.json").read_text())
+    args = ["robustness", "--tree", str(tree), "--preset", "tiny", "--seeds", "0", "--no-figures", "--tables", "t"]
+    assert main(args) == 0
+    table = json.loads((root / "t/robustness.json").read_text())
+    assert table["tree"]["name"] == "unchanged-tree"  # its records have their own folder
     assert {r["method"]: r["mrr"]["per_seed"] for r in table["rows"]} == {"Source-only": [100.0], "Dropout": [100.0]}
+    other = root / "other" / "unchanged-tree"  # the same name, other scans: its records would be another tree's
+    assert main(["corrupt", str(other), "--preset", "tiny", "--scans", "1", "--corruptions", "unchanged",
+                 "--severities", "light"]) == 0  # fmt: skip
+    capsys.readouterr()
+    assert main([*args[:2], str(other), *args[3:]]) == 2
+    assert "robustness records of another run or tree exist" in capsys.readouterr().err
+
+
+def _fake(seed: int, variant: str, clean: float, fog: list[float]) -> dict:
+    return {"format": rb.FORMAT, "status": "complete", "run_hash": f"{variant}{seed}",
+            "config": {"seed": seed, "variant": variant, "preset": "p"}, "tree": {"digest": "d", "scans": ["a"]},
+            **_record(clean, {"fog": fog})}  # fmt: skip
+
+
+def test_ce_pairs_each_seed_with_the_baselines_run_of_that_seed_and_names_unpaired_seeds(tmp_path):
+    from stfbench.records import write_record
+    from stfbench.tables import robustness as table
+
+    folder = tmp_path / "t" / "p"
+    for seed, (base, mine) in enumerate([([0.8] * 3, [0.9] * 3), ([0.6] * 3, [0.8] * 3)]):
+        write_record(folder / "source_only" / f"seed{seed}.json", _fake(seed, "source_only", 0.9, base))
+        write_record(folder / "dropout" / f"seed{seed}.json", _fake(seed, "dropout", 0.9, mine))
+    write_record(folder / "dropout" / "seed2.json", _fake(2, "dropout", 0.9, [0.5] * 3))  # no baseline run
+    t = table.build(tmp_path, "p", "t")
+    (drop,) = [ln for ln in t.lines if ln.label == "Dropout"]
+    assert drop.ce["fog"].values == pytest.approx((50.0, 50.0), abs=1)  # seed by seed; crossed: 25 and 100
+    assert drop.mrr.seeds == drop.mce.seeds == (0, 1) and drop.clean.seeds == (0, 1)
+    assert t.notes == ["Dropout: seed(s) 2 left out (Source-only has no record of them)."]
+    assert table.build(tmp_path, "p", "t", seeds=[1]).seeds == (1,)
+    with pytest.raises(StfbenchError, match="no robustness records of the baseline Source-only under .* for seeds 5"):
+        table.build(tmp_path, "p", "t", seeds=[5])
 
 
 def test_missing_checkpoints_or_runs_are_one_line_naming_what_to_do(study, capsys):
@@ -119,6 +154,10 @@ def test_missing_checkpoints_or_runs_are_one_line_naming_what_to_do(study, capsy
     assert "corrupt takes [ROOT] OUT, got 3 paths" in capsys.readouterr().err
     assert main(["corrupt", str(root / "nowhere"), str(root / "c")]) == 2
     assert "is not a folder" in capsys.readouterr().err
+    assert main(["corrupt", str(root / "results"), str(root), "--force"]) == 2  # OUT holding the dataset
+    assert "holds the dataset ROOT" in capsys.readouterr().err and (root / "results").is_dir()
+    assert main(["corrupt", str(root / "results"), "--preset", "tiny", "--force"]) == 2  # not a corrupted tree
+    assert "is not a corrupted tree (no corruptions.json); refusing to replace it" in capsys.readouterr().err
 
 
 def test_corrupt_writes_a_real_semantickitti_val_split_level_by_level(kitti_tiny, tmp_path, capsys):
@@ -132,7 +171,7 @@ def test_corrupt_writes_a_real_semantickitti_val_split_level_by_level(kitti_tiny
     assert main(["corrupt", str(root), str(out), "--corruptions", "motion_blur", "--severities", "light"]) == 0
     assert "wrote 1 scans x 1 corruptions x 1 severities" in capsys.readouterr().out
     tree = open_tree(out)
-    assert tree.manifest["source"] == f"semantickitti:{root}" and rb.tree_name(tree) == "semantickitti-c"
+    assert tree.manifest["source"] == f"semantickitti:{root}" and rb.tree_name(tree) == "kitti-c"
     real, clean, blurred = SemanticKITTI(root, "val")[0], tree.open()[0], tree.open("motion_blur", "light")[0]
     assert np.array_equal(clean.points, real.points) and np.array_equal(clean.raw_labels, real.raw_labels)
     assert len(blurred) == len(real) and np.array_equal(blurred.labels, real.labels)

@@ -250,12 +250,16 @@ def _qualitative(args: argparse.Namespace) -> int:
 
 
 def _corrupt(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
     from .corruptions import CORRUPTIONS, write_tree
     from .robustness import clean_scans
 
     if len(args.paths) > 2:
         raise StfbenchError(f"corrupt takes [ROOT] OUT, got {len(args.paths)} paths: {' '.join(args.paths)}")
     *root, out = args.paths
+    if root and Path(root[0]).resolve().is_relative_to(Path(out).resolve()):
+        raise StfbenchError(f"OUT {out}: holds the dataset ROOT {root[0]}; give a folder outside it")
     source = f"{args.format}:{root[0]}" if root else "synthetic-kitti"
     names = None if args.corruptions is None else [c.strip() for c in args.corruptions.split(",") if c.strip()]
     for name in names or []:
@@ -286,14 +290,15 @@ def _robustness(args: argparse.Namespace) -> int:
                             f"{', '.join(map(str, sorted(seeds)))}) under {args.runs}: run `stfbench study compare "
                             f"--preset {args.preset}` first")  # fmt: skip
     tree = open_tree(args.tree) if args.tree else rb.default_tree(args.preset, progress=_progress("corrupt"))
-    todo, done = rb.plan(chosen, tree, Path(args.out), Path(args.checkpoints), args.force)
+    digest = rb.tree_digest(tree)
+    todo, done = rb.plan(chosen, tree, digest, Path(args.out), Path(args.checkpoints), args.force)
     print(f"robustness on {rb.tree_name(tree)} ({tree.root}): {len(done)} evaluated before, {len(todo)} to evaluate")
 
     def report(job, seconds):
         print(f"wrote {job.record} ({seconds:.0f} s)")
 
-    rb.run_all(todo, tree, args.device, args.threads, report, _progress("levels"))
-    t = table.build(Path(args.out), args.preset, rb.tree_name(tree), args.protocol)
+    rb.run_all(todo, tree, digest, args.device, args.threads, report, _progress("levels"))
+    t = table.build(Path(args.out), args.preset, rb.tree_name(tree), args.protocol, seeds=args.seeds)
     for path in table.write_all(t, Path(args.tables or f"results/tables/{args.preset}")):
         print(f"wrote {path}")
     if not args.no_figures:
@@ -314,7 +319,7 @@ def _table(args: argparse.Namespace) -> int:
     if args.name == "robustness":
         from .tables import robustness as table
 
-        t = table.build(Path(args.robustness), args.preset, args.tree, args.protocol)
+        t = table.build(Path(args.robustness), args.preset, args.tree, args.protocol, seeds=args.seeds)
         if args.out:
             for path in table.write_all(t, Path(args.out)):
                 print(f"wrote {path}")
@@ -534,7 +539,7 @@ def build_parser() -> argparse.ArgumentParser:
     corrupt.add_argument("--seed", type=SEED, default=0, help="random seed (default 0)")
     corrupt.add_argument("--corruptions", help="comma-separated (default: all eight)")
     corrupt.add_argument("--severities", nargs="+", default=["light", "moderate", "heavy"],
-                         help="default: light moderate heavy")  # fmt: skip
+                         choices=("light", "moderate", "heavy"), help="default: light moderate heavy")  # fmt: skip
     corrupt.add_argument("--force", action="store_true", help="replace a non-empty output folder")
     corrupt.set_defaults(func=_corrupt)
 
@@ -559,6 +564,7 @@ def build_parser() -> argparse.ArgumentParser:
     table.add_argument("name", choices=(*TABLES, "robustness"), help="compare, weather, ablation, synlidar, robustness")
     table.add_argument("--robustness", default="results/robustness", help="robustness records (table robustness)")
     table.add_argument("--tree", default="synthetic-kitti-c", help="whose robustness records (default: the synthetic)")
+    table.add_argument("--seeds", nargs="+", type=SEED, help="table robustness: these seeds (default: the baseline's)")
     table.add_argument("--runs", default="results/runs", help="records folder (default results/runs)")
     table.add_argument("--preset", default="cpu", help="whose records (default cpu)")
     table.add_argument("--protocol", default="semantickitti", choices=("semantickitti", "mmdet3d", "pointdr"))

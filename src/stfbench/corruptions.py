@@ -241,13 +241,15 @@ def _names(corruptions: Sequence[str] | None, severities: Sequence[str]) -> list
 
 def write_tree(
     scans: Sequence[Scan], out: str | Path, seed: int = 0, *, corruptions: Sequence[str] | None = None,
-    severities: Sequence[str] = SEVERITIES, source: str = "", label_map: str = "semantickitti",
-    force: bool = False, progress: Callable[[int, int], None] | None = None,
+    severities: Sequence[str] = SEVERITIES, source: str = "", name: str | None = None,
+    label_map: str = "semantickitti", force: bool = False, progress: Callable[[int, int], None] | None = None,
 ) -> Path:  # fmt: skip
-    """Write the corrupted tree of ``scans`` (clear, labelled, with raw SemanticKITTI ids) to ``out`` (module
-    docstring): scan ``k`` becomes ``08/NNNNNN`` (``k`` zero-padded) of ``clean`` and of every level. The
-    tree is written to a temporary folder and renamed, so an interrupted run leaves nothing; an ``out``
-    that holds files is refused unless ``force``."""
+    """Write the corrupted tree of ``scans`` (clear, labelled, with raw SemanticKITTI ids; read one at a
+    time, so a lazy dataset of any size will do) to ``out`` (module docstring): scan ``k`` becomes
+    ``08/NNNNNN`` (``k`` zero-padded) of ``clean`` and of every level. ``name`` (default ``out``'s folder
+    name) names the tree's robustness records. The tree is written to a temporary folder and renamed, so
+    an interrupted run leaves nothing; an ``out`` that holds files is refused unless ``force``, and even
+    then unless it is a corrupted tree itself (``--force`` never deletes a dataset)."""
     from . import __version__
     from .datasets import SemanticKITTI
     from .formats import AtomicTree
@@ -255,30 +257,33 @@ def write_tree(
     names = _names(corruptions, severities)
     if not len(scans):
         raise StfbenchError("no scans to corrupt")
-    levels = [(name, severity) for name in names for severity in severities]
-    total, done = (len(levels) + 1) * len(scans), 0
+    out = Path(out)
+    if force and out.is_dir() and any(out.iterdir()) and not (out / MANIFEST).is_file():
+        raise StfbenchError(f"{out}: holds files but is not a corrupted tree (no {MANIFEST}); refusing to replace "
+                            "it even with --force: give an empty or new folder")  # fmt: skip
+    levels = [(c, severity) for c in names for severity in severities]
+    total, done = len(scans), 0
+    ids = []
     with AtomicTree(out, force) as tmp:
-        for k, scan in enumerate(scans):
+        for k in range(len(scans)):
+            scan = scans[k]
             if scan.raw_labels is None:
                 raise StfbenchError(f"scan {scan.scan_id}: a corrupted tree needs labelled scans")
+            ids.append(scan.scan_id)
             SemanticKITTI.write(tmp / "clean", replace(scan, scan_id=f"08/{k:06d}"))
+            for c, severity in levels:
+                bad = CORRUPTIONS[c](scan, severity, scan_rng(seed, c, severity, k), label_map)
+                SemanticKITTI.write(tmp / c / severity, replace(bad, scan_id=f"08/{k:06d}"))
             done += 1
             if progress:
                 progress(done, total)
-        for name, severity in levels:
-            for k, scan in enumerate(scans):
-                bad = CORRUPTIONS[name](scan, severity, scan_rng(seed, name, severity, k), label_map)
-                SemanticKITTI.write(tmp / name / severity, replace(bad, scan_id=f"08/{k:06d}"))
-                done += 1
-                if progress:
-                    progress(done, total)
         manifest = {
-            "format": TREE_FORMAT, "source": source, "seed": int(seed), "scans": [s.scan_id for s in scans],
-            "corruptions": {n: {sev: _plain(CORRUPTIONS[n].levels[sev]) for sev in severities} for n in names},
+            "format": TREE_FORMAT, "name": name or out.name, "source": source, "seed": int(seed), "scans": ids,
+            "corruptions": {c: {sev: _plain(CORRUPTIONS[c].levels[sev]) for sev in severities} for c in names},
             "severities": list(severities), "code": code_digest(), "stfbench": __version__,
         }  # fmt: skip
         (tmp / MANIFEST).write_text(json.dumps(manifest, indent=1) + "\n")
-    return Path(out)
+    return out
 
 
 def _plain(value: Any) -> Any:
@@ -328,7 +333,13 @@ def open_tree(root: str | Path) -> CorruptedTree:
         raise StfbenchError(f"{path}: cannot be read as a manifest ({err})") from None
     if not isinstance(manifest, dict) or manifest.get("format") != TREE_FORMAT:
         raise StfbenchError(f"{path}: not a {TREE_FORMAT} manifest")
-    unknown = [c for c in manifest.get("corruptions", {}) if c not in CORRUPTIONS]
+    kinds = {"corruptions": dict, "severities": list, "scans": list, "seed": int}
+    bad = [k for k, kind in kinds.items() if not isinstance(manifest.get(k), kind)]
+    if bad or not manifest["corruptions"] or not manifest["severities"]:
+        raise StfbenchError(f"{path}: a damaged manifest (missing, empty or malformed: {', '.join(bad) or 'levels'})")
+    unknown = [c for c in manifest["corruptions"] if c not in CORRUPTIONS]
+    unknown += [s for s in manifest["severities"] if s not in SEVERITIES]
     if unknown:
-        raise StfbenchError(f"{path}: unknown corruption {unknown[0]!r}; valid: {', '.join(CORRUPTIONS)}")
+        raise StfbenchError(f"{path}: unknown corruption or severity {unknown[0]!r}; valid: "
+                            f"{', '.join([*CORRUPTIONS, *SEVERITIES])}")  # fmt: skip
     return CorruptedTree(root, manifest)

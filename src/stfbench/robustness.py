@@ -27,7 +27,6 @@ another run or tree at that path is never replaced without ``force``). Per-scan 
 from __future__ import annotations
 
 import hashlib
-import json
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
@@ -46,27 +45,31 @@ CLEAN = "clean"
 
 
 def tree_name(tree: CorruptedTree) -> str:
-    """The folder a tree's records go in: its source kind with ``-c`` (``synthetic-kitti-c``, as
-    SemanticKITTI-C is SemanticKITTI corrupted)."""
-    return (str(tree.manifest.get("source") or "corrupted").partition(":")[0] or "corrupted") + "-c"
+    """The folder a tree's records go in: the name its manifest gives (``stfbench corrupt``: OUT's folder
+    name; the default tree ``synthetic-kitti-c``, as SemanticKITTI-C is SemanticKITTI corrupted), or its
+    source kind with ``-c``."""
+    if tree.manifest.get("name"):
+        return str(tree.manifest["name"])
+    return (str(tree.manifest.get("source") or "").partition(":")[0] or "corrupted") + "-c"
 
 
 def tree_digest(tree: CorruptedTree) -> str:
-    """A digest of the tree's manifest and of the contents of every file of every level."""
+    """A digest of the tree's contents: each level's name and the contents of its files (a rewrite of the
+    code that leaves every file the same keeps the digest, and so the records made on it)."""
     from .engine.digests import fingerprint
 
-    h = hashlib.sha256(json.dumps(tree.manifest, sort_keys=True).encode())
+    h = hashlib.sha256()
     for level in [(None, None), *tree.levels]:
         data = tree.open(*level)
-        h.update(fingerprint(data, range(len(data))).encode())
+        h.update(f"{level}:{fingerprint(data, range(len(data)))};".encode())
     return h.hexdigest()[:16]
 
 
-def clean_scans(source: str, preset_name: str, scans: int | None = None, progress=None) -> list:
-    """The scans a corrupted tree is made of: the source's held-out split (SemanticKITTI's val, sequence
-    08, as SemanticKITTI-C; for the synthetic KITTI-like source the preset's held-out scans, the records'
-    in-domain part), all of them or ``scans`` evenly spaced."""
-    from .engine.data import _spread, open_source, parse_spec
+def clean_scans(source: str, preset_name: str, scans: int | None = None, progress=None):
+    """The scans a corrupted tree is made of, read lazily: the source's held-out split (SemanticKITTI's val,
+    sequence 08, as SemanticKITTI-C; for the synthetic KITTI-like source the preset's held-out scans, the
+    records' in-domain part), all of them or ``scans`` evenly spaced."""
+    from .engine.data import Subset, _spread, open_source, parse_spec
     from .engine.presets import get_preset
 
     spec = parse_spec(source, "source")
@@ -75,34 +78,33 @@ def clean_scans(source: str, preset_name: str, scans: int | None = None, progres
             f"{source}: the corrupted tree is written in SemanticKITTI's raw ids; corrupt a SemanticKITTI tree "
             "(ROOT --format semantickitti) or the synthetic KITTI-like one"
         )
-    preset = get_preset(preset_name)
     if spec.synthetic:
+        preset = get_preset(preset_name)
         held_out = open_source(spec, preset, progress).val
         if held_out is None:
             raise StfbenchError(f"preset {preset.name} has no held-out source scans to corrupt")
-    else:
-        data = spec.dataset.open(spec.path, spec.dataset.heldout_split)
-        held_out = [data[i] for i in _spread(len(data), None)]
-    chosen = _spread(len(held_out), scans)
-    return [held_out[i] for i in chosen]
+        return Subset(held_out.dataset, [held_out.indices[i] for i in _spread(len(held_out), scans)])
+    data = spec.dataset.open(spec.path, spec.dataset.heldout_split)
+    if not len(data):
+        raise StfbenchError(f"{spec.path}: no scans in its {spec.dataset.heldout_split} split to corrupt")
+    return Subset(data, _spread(len(data), scans))
 
 
 def default_tree(preset: str, seed: int = 0, progress=None) -> CorruptedTree:
     """The corrupted tree of the synthetic KITTI-like source's held-out scans of ``preset``, every
-    corruption at every severity, written once to the cache (keyed by the scans' and the code's digests)."""
-    from .corruptions import code_digest
-    from .engine.data import open_source, parse_spec
-    from .engine.presets import get_preset
+    corruption at every severity, written once to the cache (keyed by the scans' and the code's digests;
+    a second process writing it meanwhile is told so)."""
+    from .corruptions import MANIFEST, code_digest
     from .paths import cache_root
+    from .records import RecordLock
 
-    spec = parse_spec("synthetic-kitti", "source")
-    val = open_source(spec, get_preset(preset), progress).val
-    if val is None:
-        raise StfbenchError(f"preset {preset}: no held-out source scans to corrupt")
-    key = hashlib.sha256(f"{val.fingerprint()}:{seed}:{code_digest()}".encode()).hexdigest()[:16]
+    scans = clean_scans("synthetic-kitti", preset, None, progress)
+    key = hashlib.sha256(f"{scans.fingerprint()}:{seed}:{code_digest()}".encode()).hexdigest()[:16]
     root = cache_root() / f"synthetic-kitti-c-{key}"
-    if not (root / "corruptions.json").is_file():
-        write_tree(list(val), root, seed, source="synthetic-kitti", force=True, progress=progress)
+    with RecordLock(root):
+        if not (root / MANIFEST).is_file():
+            write_tree(scans, root, seed, source="synthetic-kitti", name="synthetic-kitti-c", force=True,
+                       progress=progress)  # fmt: skip
     return open_tree(root)
 
 
@@ -117,26 +119,25 @@ class Job:
 
 
 def plan(
-    study_runs: Sequence[tuple[str, Mapping[str, Any]]], tree: CorruptedTree, out: Path, checkpoints: Path,
-    force: bool = False,
+    study_runs: Sequence[tuple[str, Mapping[str, Any]]], tree: CorruptedTree, digest: str, out: Path,
+    checkpoints: Path, force: bool = False,
 ) -> tuple[list[Job], list[Path]]:  # fmt: skip
-    """The runs ``(label, run record)`` still to evaluate on ``tree`` and the robustness records that stand.
-    A complete record of another run or tree where one would be written is refused unless ``force``."""
+    """The runs ``(label, run record)`` still to evaluate on ``tree`` (content digest ``digest``) and the
+    robustness records that stand. A complete record of another run or another tree where one would be
+    written is refused unless ``force``."""
     todo, done, conflicts = [], [], []
     name = tree_name(tree)
     for label, run in study_runs:
         path = robustness_path(out, name, run["config"])
         existing = None if force else _standing(path)
         if existing is not None:
-            if existing.get("run_hash") == run["config_hash"] and existing.get("tree", {}).get("name") == name:
-                done.append(path)
-                continue
-            conflicts.append(path)
+            same = existing["run_hash"] == run["config_hash"] and existing["tree"].get("digest") == digest
+            (done if same else conflicts).append(path)
             continue
         todo.append(Job(label, run, path, Path(checkpoints) / f"{run['config_hash']}.pt"))
     if conflicts:
-        raise StfbenchError(f"robustness records of another run exist where this one would write: {conflicts[0]}"
-                            + (f" and {len(conflicts) - 1} more" if len(conflicts) > 1 else "")
+        raise StfbenchError(f"robustness records of another run or tree exist where these would be written: "
+                            f"{conflicts[0]}" + (f" and {len(conflicts) - 1} more" if len(conflicts) > 1 else "")
                             + "; pass --force to replace them, or give another --out")  # fmt: skip
     missing = [j for j in todo if not j.checkpoint.is_file()]
     if missing:
@@ -157,12 +158,28 @@ def robustness_path(out: Path, tree: str, config: Mapping[str, Any]) -> Path:
 _KEYS = ("run_hash", "config", "tree", "clean", "levels")
 
 
+def _part(entry: Any) -> bool:
+    return isinstance(entry, dict) and isinstance(entry.get("confusion"), list)
+
+
 def read_robustness(path: Path) -> dict[str, Any]:
     """The complete robustness record at ``path``, or an error naming the file and what is wrong."""
     record = read_complete(path, FORMAT, "robustness record")
     missing = [k for k in _KEYS if k not in record]
-    if not missing and not (isinstance(record["levels"], dict) and "confusion" in record["clean"]):
-        missing = ["levels or clean (malformed)"]
+    if not missing:
+        levels, config = record["levels"], record["config"]
+        if not isinstance(config, dict) or not {"seed", "variant", "preset"} <= set(config):
+            missing.append("config (seed, variant, preset)")
+        if not isinstance(record["tree"], dict) or "digest" not in record["tree"]:
+            missing.append("tree.digest")
+        if not _part(record["clean"]):
+            missing.append("clean.confusion")
+        if (
+            not isinstance(levels, dict)
+            or not levels
+            or not all(isinstance(v, dict) and v and all(_part(e) for e in v.values()) for v in levels.values())
+        ):
+            missing.append("levels (corruption -> severity -> confusion)")
     if missing:
         raise StfbenchError(f"{path}: a damaged robustness record (missing or malformed: {', '.join(missing)})")
     return record
@@ -186,7 +203,8 @@ def evaluate_run(job: Job, tree: CorruptedTree, digest: str, device: str = "cpu"
 
     t0 = time.perf_counter()
     state, model, _ = load_model(job.checkpoint)
-    if state["config_hash"] != job.run["config_hash"] or state["iteration"] != job.run["training"]["iterations"]:
+    final = (job.run.get("training") or {}).get("iterations")
+    if state["config_hash"] != job.run["config_hash"] or state["iteration"] != final:
         cfg = job.run["config"]
         raise StfbenchError(f"{job.checkpoint}: not the final model of {cfg['variant']} seed {cfg['seed']} "
                             "(config hash or iteration differs from its record)")  # fmt: skip
@@ -231,7 +249,10 @@ def corruption_errors(record: Mapping[str, Any], baseline: Mapping[str, Any], pr
             raise StfbenchError(f"the baseline's robustness record lacks {c} at some of {', '.join(levels)}")
         mine = sum(1 - level_miou(record, c, s, protocol) for s in levels)
         base = sum(1 - level_miou(baseline, c, s, protocol) for s in levels)
-        out[c] = mine / base if base > 0 else float("nan")
+        if not base > 0:  # a perfect (or NaN) baseline on every level: CE has no denominator
+            raise StfbenchError(f"CE of {c}: the baseline's mIoU is {1 - base / len(levels):.4f} over its levels; "
+                                "the corruption error is undefined")  # fmt: skip
+        out[c] = mine / base
     return out
 
 
@@ -262,7 +283,7 @@ def load_robustness(folder: Path) -> dict[int, dict[str, Any]]:
 
 
 def run_all(
-    jobs: Sequence[Job], tree: CorruptedTree, device: str = "cpu", threads: int = 1,
+    jobs: Sequence[Job], tree: CorruptedTree, digest: str, device: str = "cpu", threads: int = 1,
     report: Callable[[Job, float], None] | None = None, progress=None,
 ) -> None:  # fmt: skip
     """Evaluate ``jobs`` one after another (each record is written as it finishes, so an interrupted
@@ -270,7 +291,6 @@ def run_all(
     from .engine.train import configure_torch
 
     configure_torch(threads, device)
-    digest = tree_digest(tree)
     for job in jobs:
         t0 = time.perf_counter()
         evaluate_run(job, tree, digest, device, progress)

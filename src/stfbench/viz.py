@@ -114,12 +114,16 @@ def render_grid(rows: Sequence[tuple[str, Sequence[Scan]]], titles: Sequence[str
 
 
 def _save(fig, out: str | Path, plt) -> Path:
+    """Render ``fig`` in memory, then write it atomically (an interrupted write leaves the old picture)."""
+    import io
+
+    from .formats import write_bytes_atomic
+
     out = Path(out)
+    buf = io.BytesIO()
     try:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        fig.savefig(out, facecolor="white")
-    except OSError as err:
-        raise StfbenchError(f"{out}: cannot write the picture ({err.strerror})") from None
+        fig.savefig(buf, format=out.suffix.lstrip(".") or "png", facecolor="white")
     finally:
         plt.close(fig)
+    write_bytes_atomic(out, buf.getvalue())
     return out

@@ -13,6 +13,7 @@ import csv
 import io
 import json
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -69,23 +70,37 @@ def _cell(values: dict[int, float]) -> Cell:
 
 def build(
     robustness_dir: Path = Path("results/robustness"), preset: str = "cpu", tree: str = "synthetic-kitti-c",
-    protocol: str = "semantickitti", study: Study | None = None,
+    protocol: str = "semantickitti", study: Study | None = None, seeds: Sequence[int] | None = None,
 ) -> RobustnessTable:  # fmt: skip
     """The robustness table of the ``compare`` study's rows from the records under
-    ``robustness_dir/tree/preset``; an error naming the folder where the baseline has none."""
+    ``robustness_dir/tree/preset``, over ``seeds`` (default: every seed the baseline has). Every cell of a
+    row uses the same seeds, those the baseline also has (CE needs its run of the same seed); a method's
+    seeds left out for want of the baseline's are named under the table. An error names the folder where
+    the baseline has no record."""
     from .. import robustness as rb
     from .build import _variant
 
     study = study or STUDIES["compare"]
     folder = Path(robustness_dir) / tree / preset
+    wanted = None if seeds is None else set(seeds)
     rows, missing = [], []
     for row in study.rows:
-        records = rb.load_robustness(folder / _variant(row))
+        records = {k: r for k, r in rb.load_robustness(folder / _variant(row)).items() if wanted is None or k in wanted}
         (rows.append((row.label, _variant(row), records)) if records else missing.append(row.label))
     base = next((r for r in rows if r[0] == study.baseline), None)
     if base is None:
-        raise StfbenchError(f"no robustness records of the baseline {study.baseline} under {folder}: run "
+        which = "" if wanted is None else f" for seeds {', '.join(map(str, sorted(wanted)))}"
+        raise StfbenchError(f"no robustness records of the baseline {study.baseline} under {folder}{which}: run "
                             f"`stfbench robustness --preset {preset}` (or `nox -s robustness`) first")  # fmt: skip
+    notes = []
+    for label, _, recs in rows:
+        unpaired = sorted(set(recs) - set(base[2]))
+        if unpaired:
+            notes.append(f"{label}: seed(s) {', '.join(map(str, unpaired))} left out ({study.baseline} has no "
+                         "record of them).")  # fmt: skip
+            for k in unpaired:
+                del recs[k]
+    rows = [r for r in rows if r[2]]
     digests = {(label, k): r["tree"]["digest"] for label, _, recs in rows for k, r in recs.items()}
     first = base[2][min(base[2])]
     if len(set(digests.values())) > 1:
@@ -98,8 +113,7 @@ def build(
     base_mrr = _cell({k: float(np.mean(list(rb.resilience_rates(r, protocol).values()))) for k, r in base[2].items()})
     lines = []
     for label, variant, recs in rows:
-        paired = {k: r for k, r in recs.items() if k in base[2]}
-        ce = {k: rb.corruption_errors(r, base[2][k], protocol) for k, r in paired.items()}
+        ce = {k: rb.corruption_errors(r, base[2][k], protocol) for k, r in recs.items()}
         rr = {k: rb.resilience_rates(r, protocol) for k, r in recs.items()}
         mce = _cell({k: float(np.mean(list(v.values()))) for k, v in ce.items()})
         mrr = _cell({k: float(np.mean(list(v.values()))) for k, v in rr.items()})
@@ -119,7 +133,7 @@ def build(
     info = {"name": tree, "digest": first["tree"]["digest"], "source": first["tree"].get("source"),
             "seed": first["tree"].get("seed"), "scans": len(first["tree"].get("scans", []))}  # fmt: skip
     title = f"Robustness to Robo3D's corruptions: {study.title.split(' (')[0]} models on {tree}"
-    return RobustnessTable(title, preset, info, study.baseline, corruptions, severities, lines, missing)
+    return RobustnessTable(title, preset, info, study.baseline, corruptions, severities, lines, missing, notes)
 
 
 # -- rendering ---------------------------------------------------------------------------------------
