@@ -60,13 +60,14 @@ def test_the_paired_seed_interval_is_a_t_interval_and_says_which_way_is_better()
 
 @pytest.fixture(scope="module")
 def study(tmp_path_factory):
-    """Two methods, two seeds, trained once on the tiny preset; their robustness on the default tree."""
+    """Three methods, two seeds, trained once on the tiny preset; their robustness on the default tree."""
     mp = pytest.MonkeyPatch()
     root = tmp_path_factory.mktemp("robustness")
     mp.setitem(presets.PRESETS, "tiny", TINY)
     mp.setenv("STFBENCH_CACHE", str(root / "cache"))
     mp.chdir(root)
-    assert main(["run", "--method", "source_only", "dropout", "--preset", "tiny", "--seeds", "0", "1"]) == 0
+    methods = ["source_only", "dropout", "perturbation"]
+    assert main(["run", "--method", *methods, "--preset", "tiny", "--seeds", "0", "1"]) == 0
     args = ["robustness", "--preset", "tiny", "--seeds", "0", "1"]
     assert main(args) == 0
     yield root, args
@@ -77,8 +78,9 @@ def test_robustness_evaluates_the_saved_models_and_writes_the_table_and_heat_map
     root, args = study
     records = sorted((root / "results/robustness/synthetic-kitti-c/tiny").rglob("seed*.json"))
     assert [p.relative_to(root / "results/robustness/synthetic-kitti-c/tiny").as_posix() for p in records] == [
-        "dropout/seed0.json", "dropout/seed1.json", "source_only/seed0.json", "source_only/seed1.json"]  # fmt: skip
-    rec = rb.read_robustness(records[2])
+        "dropout/seed0.json", "dropout/seed1.json", "perturbation/seed0.json", "perturbation/seed1.json",
+        "source_only/seed0.json", "source_only/seed1.json"]  # fmt: skip
+    rec = rb.read_robustness(records[4])
     run = json.loads((root / "results/runs/synthetic-kitti-to-synthetic-stf/tiny/source_only/seed0.json").read_text())
     assert rec["run_hash"] == run["config_hash"] and set(rec["levels"]) == set(CORRUPTIONS)
     assert rec["clean"]["confusion"] == run["source_val"]["confusion"]  # the clean scans are the in-domain ones
@@ -89,9 +91,13 @@ def test_robustness_evaluates_the_saved_models_and_writes_the_table_and_heat_map
     table = json.loads((root / "results/tables/tiny/robustness.json").read_text())
     (base,) = [r for r in table["rows"] if r["method"] == "Source-only"]
     assert base["mce"]["per_seed"] == [100.0, 100.0] and base["mce_diff"] is None
+    assert base["stf_target_miou"]["per_seed"] == [pytest.approx(100 * run["metrics"]["semantickitti"]["all"]["miou"]),
+                                                   pytest.approx(base["stf_target_miou"]["per_seed"][1])]  # fmt: skip
+    assert "Agreement with the SemanticSTF-like table (3 methods, the same seeds): Spearman's rho" in (
+        root / "results/tables/tiny/robustness.md").read_text()  # fmt: skip
     capsys.readouterr()
     assert main(args) == 0  # nothing is evaluated twice
-    assert "4 evaluated before, 0 to evaluate" in capsys.readouterr().out
+    assert "6 evaluated before, 0 to evaluate" in capsys.readouterr().out
     assert main(["table", "robustness", "--preset", "tiny", "--format", "csv"]) == 0
     assert "robustness,summary,Dropout,dropout,mce" in capsys.readouterr().out
 
@@ -107,7 +113,8 @@ def test_an_unchanged_tree_has_an_mrr_of_100_and_another_tree_never_reuses_its_r
     assert main(args) == 0
     table = json.loads((root / "t/robustness.json").read_text())
     assert table["tree"]["name"] == "unchanged-tree"  # its records have their own folder
-    assert {r["method"]: r["mrr"]["per_seed"] for r in table["rows"]} == {"Source-only": [100.0], "Dropout": [100.0]}
+    assert {r["method"]: r["mrr"]["per_seed"] for r in table["rows"]} == dict.fromkeys(
+        ("Source-only", "Dropout", "Perturbation"), [100.0])  # fmt: skip
     other = root / "other" / "unchanged-tree"  # the same name, other scans: its records would be another tree's
     assert main(["corrupt", str(other), "--preset", "tiny", "--scans", "1", "--corruptions", "unchanged",
                  "--severities", "light"]) == 0  # fmt: skip

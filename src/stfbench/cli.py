@@ -298,7 +298,8 @@ def _robustness(args: argparse.Namespace) -> int:
         print(f"wrote {job.record} ({seconds:.0f} s)")
 
     rb.run_all(todo, tree, digest, args.device, args.threads, report, _progress("levels"))
-    t = table.build(Path(args.out), args.preset, rb.tree_name(tree), args.protocol, seeds=args.seeds)
+    t = table.build(Path(args.out), args.preset, rb.tree_name(tree), args.protocol, seeds=args.seeds,
+                    runs_dir=Path(args.runs))  # fmt: skip
     for path in table.write_all(t, Path(args.tables or f"results/tables/{args.preset}")):
         print(f"wrote {path}")
     if not args.no_figures:
@@ -319,7 +320,8 @@ def _table(args: argparse.Namespace) -> int:
     if args.name == "robustness":
         from .tables import robustness as table
 
-        t = table.build(Path(args.robustness), args.preset, args.tree, args.protocol, seeds=args.seeds)
+        t = table.build(Path(args.robustness), args.preset, args.tree, args.protocol, seeds=args.seeds,
+                        runs_dir=Path(args.runs))  # fmt: skip
         if args.out:
             for path in table.write_all(t, Path(args.out)):
                 print(f"wrote {path}")

@@ -44,6 +44,7 @@ class RobustLine:
     mrr_diff: Difference | None
     miou: dict[str, Cell]  # each corruption's mIoU, mean over its severities, %
     levels: dict[tuple[str, str], Cell]  # (corruption, severity) -> mIoU, %
+    target: Cell = field(default_factory=lambda: Cell((), ()))  # the run records' STF-like target mIoU, same seeds
 
 
 @dataclass
@@ -71,12 +72,15 @@ def _cell(values: dict[int, float]) -> Cell:
 def build(
     robustness_dir: Path = Path("results/robustness"), preset: str = "cpu", tree: str = "synthetic-kitti-c",
     protocol: str = "semantickitti", study: Study | None = None, seeds: Sequence[int] | None = None,
+    runs_dir: Path | None = None,
 ) -> RobustnessTable:  # fmt: skip
     """The robustness table of the ``compare`` study's rows from the records under
     ``robustness_dir/tree/preset``, over ``seeds`` (default: every seed the baseline has). Every cell of a
     row uses the same seeds, those the baseline also has (CE needs its run of the same seed); a method's
-    seeds left out for want of the baseline's are named under the table. An error names the folder where
-    the baseline has no record."""
+    seeds left out for want of the baseline's are named under the table. With ``runs_dir`` (the run
+    records) each row also shows its STF-like target mIoU over the same seeds, and a note under the table
+    gives the rank correlation between mCE and that mIoU: where the two benchmarks agree. An error names
+    the folder where the baseline has no record."""
     from .. import robustness as rb
     from .build import _variant
 
@@ -130,10 +134,38 @@ def build(
                        for k, r in recs.items()}) for c in corruptions},
             level,
         ))  # fmt: skip
+    if runs_dir is not None:
+        notes += _agreement(lines, study, Path(runs_dir), preset, protocol)
     info = {"name": tree, "digest": first["tree"]["digest"], "source": first["tree"].get("source"),
             "seed": first["tree"].get("seed"), "scans": len(first["tree"].get("scans", []))}  # fmt: skip
     title = f"Robustness to Robo3D's corruptions: {study.title.split(' (')[0]} models on {tree}"
     return RobustnessTable(title, preset, info, study.baseline, corruptions, severities, lines, missing, notes)
+
+
+def _agreement(lines: list[RobustLine], study: Study, runs_dir: Path, preset: str, protocol: str) -> list[str]:
+    """Fill each line's STF-like target mIoU from its run records (its own seeds) and say how the rankings
+    by mCE and by that mIoU agree (Spearman's rho over the rows that have both)."""
+    from scipy.stats import spearmanr
+
+    from ..metrics import ALL
+    from ..stats import Runs
+    from .build import load_runs
+
+    runs = {r.variant: r for r in load_runs(study, runs_dir, preset)[0]}
+    for ln in lines:
+        r = runs.get(ln.variant)
+        if r is not None and all(k in r.records for k in ln.mce.seeds):
+            ln.target = Runs(ln.label, ln.variant, {k: r.records[k] for k in ln.mce.seeds}).miou(ALL, protocol)
+    both = [ln for ln in lines if ln.target.n]
+    if len(both) < 3:
+        return []
+    mce, target = [ln.mce.mean for ln in both], [ln.target.mean for ln in both]
+    head = f"Agreement with the SemanticSTF-like table ({len(both)} methods, the same seeds): Spearman's rho"
+    if len(set(mce)) < 2 or len(set(target)) < 2:
+        return [f"{head} between mCE and STF-like target mIoU is undefined: every method ties on one of them."]
+    rho = float(spearmanr(mce, target).statistic)
+    return [f"{head} between mCE and STF-like target mIoU = {rho:+.2f} (−1: the lower a method's corruption "
+            "error, the higher its target mIoU, always; 0: the two rankings are unrelated)."]  # fmt: skip
 
 
 # -- rendering ---------------------------------------------------------------------------------------
@@ -160,7 +192,8 @@ def caption(t: RobustnessTable) -> str:
     )
 
 
-MIOU_NOTE = "mIoU per corruption (mean of its severities) beside the clean mIoU, in % (mean ± sd over seeds)"
+MIOU_NOTE = ("mIoU per corruption (mean of its severities) beside the clean mIoU and, from the run records, the "
+             "STF-like target mIoU of the same seeds, in % (mean ± sd over seeds)")  # fmt: skip
 RR_NOTE = "Resilience rate RR_i per corruption and mRR, in % (mean ± sd over seeds)"
 
 
@@ -171,9 +204,9 @@ def blocks(t: RobustnessTable) -> list[tuple[str, list[str], list[list[str]]]]:
             "P(better)", "mRR", f"Δ mRR vs {t.baseline} [95% CI]", "P(better)"]  # fmt: skip
     rows = [[ln.label, _pm(ln.clean), *[_pm(ln.ce[c]) for c in t.corruptions], _pm(ln.mce),
              *_diff(ln.mce_diff, True), _pm(ln.mrr), *_diff(ln.mrr_diff)] for ln in t.lines]  # fmt: skip
-    miou = [[ln.label, _pm(ln.clean), *[_pm(ln.miou[c]) for c in t.corruptions]] for ln in t.lines]
+    miou = [[ln.label, _pm(ln.clean), *[_pm(ln.miou[c]) for c in t.corruptions], _pm(ln.target)] for ln in t.lines]
     rr = [[ln.label, *[_pm(ln.rr[c]) for c in t.corruptions], _pm(ln.mrr)] for ln in t.lines]
-    return [(caption(t), head, rows), (MIOU_NOTE, ["method", "clean", *names], miou),
+    return [(caption(t), head, rows), (MIOU_NOTE, ["method", "clean", *names, "STF-like target"], miou),
             (RR_NOTE, ["method", *names, "mRR"], rr)]  # fmt: skip
 
 
@@ -215,7 +248,7 @@ def as_json(t: RobustnessTable) -> dict[str, Any]:
         "rows": [{"method": ln.label, "variant": ln.variant, "clean_miou": _c(ln.clean),
                   "ce": {c: _c(v) for c, v in ln.ce.items()}, "mce": _c(ln.mce), "mce_diff": _d(ln.mce_diff),
                   "rr": {c: _c(v) for c, v in ln.rr.items()}, "mrr": _c(ln.mrr), "mrr_diff": _d(ln.mrr_diff),
-                  "miou": {c: _c(v) for c, v in ln.miou.items()},
+                  "miou": {c: _c(v) for c, v in ln.miou.items()}, "stf_target_miou": _c(ln.target),
                   "levels": {c: {s: _c(ln.levels[c, s]) for s in t.severities} for c in t.corruptions}}
                  for ln in t.lines],
         "missing": t.missing, "notes": t.notes,
@@ -239,6 +272,7 @@ def csv_text(t: RobustnessTable) -> str:
         row("summary", ln, "clean_miou", ln.clean)
         row("summary", ln, "mce", ln.mce, d=ln.mce_diff)
         row("summary", ln, "mrr", ln.mrr, d=ln.mrr_diff)
+        row("summary", ln, "stf_target_miou", ln.target)
         for c in t.corruptions:
             row("ce", ln, c, ln.ce[c])
             row("rr", ln, c, ln.rr[c])
