@@ -148,11 +148,13 @@ def test_ce_pairs_each_seed_with_the_baselines_run_of_that_seed_and_names_unpair
         table.build(tmp_path, "p", "t", seeds=[5])
 
 
-def test_missing_checkpoints_or_runs_are_one_line_naming_what_to_do(study, capsys):
+def test_missing_checkpoints_or_runs_are_one_line_naming_what_to_do(study, capsys, monkeypatch):
     root, _ = study
+    monkeypatch.setenv("STFBENCH_CACHE", str(root / "fresh-cache"))
     assert main(["robustness", "--preset", "tiny", "--seeds", "0", "--out", "elsewhere", "--checkpoints", "none"]) == 2
     err = capsys.readouterr().err
     assert "checkpoint none/" in err and "is not here" in err and "give --checkpoints" in err
+    assert not (root / "fresh-cache").exists()  # said before any tree was written
     assert main(["robustness", "--preset", "tiny", "--seeds", "7"]) == 2
     assert "no tiny record of the baseline Source-only (seeds 7)" in capsys.readouterr().err
     assert main(["corrupt", str(root / "c"), "--preset", "tiny", "--corruptions", "hail"]) == 2

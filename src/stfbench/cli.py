@@ -289,7 +289,11 @@ def _robustness(args: argparse.Namespace) -> int:
         raise StfbenchError(f"no {args.preset} record of the baseline {study.baseline} (seeds "
                             f"{', '.join(map(str, sorted(seeds)))}) under {args.runs}: run `stfbench study compare "
                             f"--preset {args.preset}` first")  # fmt: skip
-    tree = open_tree(args.tree) if args.tree else rb.default_tree(args.preset, progress=_progress("corrupt"))
+    given = open_tree(args.tree) if args.tree else None
+    name = rb.tree_name(given) if given else rb.DEFAULT_TREE
+    if not args.force:  # missing checkpoints are said before a default tree is written (minutes)
+        rb.require_checkpoints(rb.unscored(chosen, name, Path(args.out), Path(args.checkpoints)))
+    tree = given or rb.default_tree(args.preset, progress=_progress("corrupt"))
     digest = rb.tree_digest(tree)
     todo, done = rb.plan(chosen, tree, digest, Path(args.out), Path(args.checkpoints), args.force)
     print(f"robustness on {rb.tree_name(tree)} ({tree.root}): {len(done)} evaluated before, {len(todo)} to evaluate")

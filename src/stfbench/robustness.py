@@ -42,6 +42,7 @@ from .records import read_complete, write_record
 
 FORMAT = "stfbench-robustness/1"
 CLEAN = "clean"
+DEFAULT_TREE = "synthetic-kitti-c"  # the name of the default tree (:func:`default_tree`)
 
 
 def tree_name(tree: CorruptedTree) -> str:
@@ -103,7 +104,7 @@ def default_tree(preset: str, seed: int = 0, progress=None) -> CorruptedTree:
     root = cache_root() / f"synthetic-kitti-c-{key}"
     with RecordLock(root):
         if not (root / MANIFEST).is_file():
-            write_tree(scans, root, seed, source="synthetic-kitti", name="synthetic-kitti-c", force=True,
+            write_tree(scans, root, seed, source="synthetic-kitti", name=DEFAULT_TREE, force=True,
                        progress=progress)  # fmt: skip
     return open_tree(root)
 
@@ -139,15 +140,28 @@ def plan(
         raise StfbenchError(f"robustness records of another run or tree exist where these would be written: "
                             f"{conflicts[0]}" + (f" and {len(conflicts) - 1} more" if len(conflicts) > 1 else "")
                             + "; pass --force to replace them, or give another --out")  # fmt: skip
-    missing = [j for j in todo if not j.checkpoint.is_file()]
+    require_checkpoints(todo)
+    return todo, done
+
+
+def require_checkpoints(jobs: Sequence[Job]) -> None:
+    """An error naming the first job whose checkpoint is not on this machine, and how to remake it."""
+    missing = [j for j in jobs if not j.checkpoint.is_file()]
     if missing:
         j = missing[0]
         raise StfbenchError(
             f"{j.label} seed {j.run['config']['seed']}: checkpoint {j.checkpoint} is not here (checkpoints are not "
-            f"committed; {len(missing)} of {len(todo)} runs lack one): give --checkpoints, or retrain with "
+            f"committed; {len(missing)} of {len(jobs)} runs lack one): give --checkpoints, or retrain with "
             f"`stfbench study compare --preset {j.run['config']['preset']} --force` (the same numbers on this machine)"
         )  # fmt: skip
-    return todo, done
+
+
+def unscored(study_runs: Sequence[tuple[str, Mapping[str, Any]]], name: str, out: Path, checkpoints: Path) -> list[Job]:
+    """The runs with no robustness record of any tree named ``name`` yet: what needs a checkpoint whatever
+    the tree's digest turns out to be (checked before a tree is written, which takes minutes)."""
+    jobs = [Job(label, run, robustness_path(out, name, run["config"]), Path(checkpoints) / f"{run['config_hash']}.pt")
+            for label, run in study_runs]  # fmt: skip
+    return [j for j in jobs if _standing(j.record) is None]
 
 
 def robustness_path(out: Path, tree: str, config: Mapping[str, Any]) -> Path:
@@ -299,7 +313,7 @@ def run_all(
 
 
 __all__ = [
-    "Job", "clean_scans", "corruption_errors", "default_tree", "evaluate_run", "level_miou", "load_robustness",
-    "mce", "mrr", "plan", "read_robustness", "resilience_rates", "robustness_path", "run_all", "tree_digest",
-    "tree_name",
+    "DEFAULT_TREE", "Job", "clean_scans", "corruption_errors", "default_tree", "evaluate_run", "level_miou",
+    "load_robustness", "mce", "mrr", "plan", "read_robustness", "require_checkpoints", "resilience_rates",
+    "robustness_path", "run_all", "tree_digest", "tree_name", "unscored",
 ]  # fmt: skip
