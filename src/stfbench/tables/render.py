@@ -36,12 +36,16 @@ def _diff(d: Difference | None) -> tuple[str, str]:
 
 
 def _seeds(t: Table) -> str:
-    """``0, 1, 2, 3, 4`` or, where rows ran different seeds, which rows ran which."""
+    return seeds_text([(line.label, line.miou.seeds) for line in t.lines])
+
+
+def seeds_text(rows: list[tuple[str, tuple[int, ...]]]) -> str:
+    """``0, 1, 2, 3, 4`` or, where rows ``(label, seeds)`` ran different seeds, which rows ran which."""
     groups: dict[tuple[int, ...], list[str]] = {}
-    for line in t.lines:
-        groups.setdefault(line.miou.seeds, []).append(line.label)
+    for label, seeds in rows:
+        groups.setdefault(seeds, []).append(label)
     if len(groups) == 1:
-        return ", ".join(map(str, t.seeds))
+        return ", ".join(map(str, next(iter(groups))))
     return "; ".join(f"{', '.join(labels)}: {', '.join(map(str, seeds))}" for seeds, labels in groups.items())
 
 

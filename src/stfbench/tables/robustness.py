@@ -23,7 +23,7 @@ import numpy as np
 from ..errors import StfbenchError
 from ..stats import Cell, Difference, paired_seed_difference
 from ..studies import STUDIES, Study
-from .render import _pm, _tex_block
+from .render import _pm, _tex_block, seeds_text
 
 NAME = "robustness"
 LABELS = {"fog": "Fog", "wet_ground": "Wet ground", "snow": "Snow", "motion_blur": "Motion blur",
@@ -183,7 +183,8 @@ def _diff(d: Difference | None, lower_is_better: bool = False) -> list[str]:
 
 def caption(t: RobustnessTable) -> str:
     return (
-        f"{t.title}. Preset `{t.preset}`, seeds {', '.join(map(str, t.seeds))} (mean ± sample sd over seeds), "
+        f"{t.title}. Preset `{t.preset}`, seeds {seeds_text([(ln.label, ln.mce.seeds) for ln in t.lines])} "
+        "(mean ± sample sd over seeds), "
         f"{t.tree['scans']} held-out source scans of {t.tree['source']} corrupted at {', '.join(t.severities)} "
         f"(tree seed {t.tree['seed']}, digest {t.tree['digest']}). CE_i = Σ_l (1 − mIoU_l) / Σ_l (1 − mIoU_l of "
         f"{t.baseline}, same seed), mCE its mean over corruptions (lower is better; {t.baseline} is 100); "
