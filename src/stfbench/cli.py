@@ -296,13 +296,13 @@ def _robustness(args: argparse.Namespace) -> int:
     tree = given or rb.default_tree(args.preset, progress=_progress("corrupt"))
     digest = rb.tree_digest(tree)
     todo, done = rb.plan(chosen, tree, digest, Path(args.out), Path(args.checkpoints), args.force)
-    print(f"robustness on {rb.tree_name(tree)} ({tree.root}): {len(done)} evaluated before, {len(todo)} to evaluate")
+    print(f"robustness on {name} ({tree.root}): {len(done)} evaluated before, {len(todo)} to evaluate")
 
     def report(job, seconds):
         print(f"wrote {job.record} ({seconds:.0f} s)")
 
     rb.run_all(todo, tree, digest, args.device, args.threads, report, _progress("levels"))
-    t = table.build(Path(args.out), args.preset, rb.tree_name(tree), args.protocol, seeds=args.seeds,
+    t = table.build(Path(args.out), args.preset, name, args.protocol, seeds=args.seeds,
                     runs_dir=Path(args.runs))  # fmt: skip
     for path in table.write_all(t, Path(args.tables or f"results/tables/{args.preset}")):
         print(f"wrote {path}")

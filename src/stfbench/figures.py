@@ -1,8 +1,8 @@
 """Figures of a study (PNG, matplotlib): per-class IoU bars per method, mIoU bars per weather, mIoU per
 ablation row, the robustness heat map (mIoU drop per method and corruption), and the qualitative figure
 of the paper's Figure 5 (one street in each weather: ground truth, source-only and lga in bird's-eye
-view with the SemanticKITTI palette). Bars are means over
-seeds with the sample standard deviation as error bars; the measured rows only, never published ones.
+view with the SemanticKITTI palette). Bars are means over seeds with the sample standard deviation as
+error bars; the measured rows only, never published ones.
 """
 
 from __future__ import annotations
@@ -104,7 +104,7 @@ def robustness_heatmap(table, out: Path) -> Path:
     ax.set_yticks(range(len(table.lines)), [ln.label for ln in table.lines], fontsize=8)
     fig.colorbar(image, ax=ax, label="clean mIoU − corrupted mIoU (points)")
     ax.set_title(f"mIoU drop per corruption (mean of {len(table.severities)} severities), seeds "
-                 f"{', '.join(map(str, table.seeds))}", fontsize=9)  # fmt: skip
+                 f"{table.seeds_text}", fontsize=9)  # fmt: skip
     fig.tight_layout()
     return _save(fig, out, plt)
 

@@ -135,7 +135,7 @@ def plan(
             same = existing["run_hash"] == run["config_hash"] and existing["tree"].get("digest") == digest
             (done if same else conflicts).append(path)
             continue
-        todo.append(Job(label, run, path, Path(checkpoints) / f"{run['config_hash']}.pt"))
+        todo.append(_job(label, run, name, out, checkpoints))
     if conflicts:
         raise StfbenchError(f"robustness records of another run or tree exist where these would be written: "
                             f"{conflicts[0]}" + (f" and {len(conflicts) - 1} more" if len(conflicts) > 1 else "")
@@ -159,9 +159,12 @@ def require_checkpoints(jobs: Sequence[Job]) -> None:
 def unscored(study_runs: Sequence[tuple[str, Mapping[str, Any]]], name: str, out: Path, checkpoints: Path) -> list[Job]:
     """The runs with no robustness record of any tree named ``name`` yet: what needs a checkpoint whatever
     the tree's digest turns out to be (checked before a tree is written, which takes minutes)."""
-    jobs = [Job(label, run, robustness_path(out, name, run["config"]), Path(checkpoints) / f"{run['config_hash']}.pt")
-            for label, run in study_runs]  # fmt: skip
+    jobs = [_job(label, run, name, out, checkpoints) for label, run in study_runs]
     return [j for j in jobs if _standing(j.record) is None]
+
+
+def _job(label: str, run: Mapping[str, Any], name: str, out: Path, checkpoints: Path) -> Job:
+    return Job(label, run, robustness_path(out, name, run["config"]), Path(checkpoints) / f"{run['config_hash']}.pt")
 
 
 def robustness_path(out: Path, tree: str, config: Mapping[str, Any]) -> Path:

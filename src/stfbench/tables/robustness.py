@@ -63,6 +63,11 @@ class RobustnessTable:
     def seeds(self) -> tuple[int, ...]:
         return tuple(sorted({s for line in self.lines for s in line.mce.seeds}))
 
+    @property
+    def seeds_text(self) -> str:
+        """``0, 1, 2`` or, where rows have different seeds, which rows have which."""
+        return seeds_text([(ln.label, ln.mce.seeds) for ln in self.lines])
+
 
 def _cell(values: dict[int, float]) -> Cell:
     seeds = sorted(values)
@@ -113,26 +118,26 @@ def build(
                             "evaluate them again with `stfbench robustness --force`")  # fmt: skip
     corruptions = list(first["levels"])
     severities = list(first["levels"][corruptions[0]])
-    base_mce = _cell(dict.fromkeys(base[2], 1.0))
-    base_mrr = _cell({k: float(np.mean(list(rb.resilience_rates(r, protocol).values()))) for k, r in base[2].items()})
+    base_mce = _cell({k: rb.mce(r, r, protocol) for k, r in base[2].items()})  # 100 % by definition
+    base_mrr = _cell({k: rb.mrr(r, protocol) for k, r in base[2].items()})
     lines = []
     for label, variant, recs in rows:
         ce = {k: rb.corruption_errors(r, base[2][k], protocol) for k, r in recs.items()}
         rr = {k: rb.resilience_rates(r, protocol) for k, r in recs.items()}
-        mce = _cell({k: float(np.mean(list(v.values()))) for k, v in ce.items()})
-        mrr = _cell({k: float(np.mean(list(v.values()))) for k, v in rr.items()})
+        mce = _cell({k: rb.mce(r, base[2][k], protocol) for k, r in recs.items()})
+        mrr = _cell({k: rb.mrr(r, protocol) for k, r in recs.items()})
+        level = {k: {(c, s): rb.level_miou(r, c, s, protocol) for c in corruptions for s in severities}
+                 for k, r in recs.items()}  # fmt: skip
         is_base = label == study.baseline
-        level = {(c, s): _cell({k: rb.level_miou(r, c, s, protocol) for k, r in recs.items()})
-                 for c in corruptions for s in severities}  # fmt: skip
         lines.append(RobustLine(
             label, variant, _cell({k: rb.level_miou(r, protocol=protocol) for k, r in recs.items()}),
             {c: _cell({k: v[c] for k, v in ce.items()}) for c in corruptions}, mce,
             None if is_base else paired_seed_difference(mce, base_mce, lower_is_better=True),
             {c: _cell({k: v[c] for k, v in rr.items()}) for c in corruptions}, mrr,
             None if is_base else paired_seed_difference(mrr, base_mrr),
-            {c: _cell({k: float(np.mean([rb.level_miou(r, c, s, protocol) for s in severities]))
-                       for k, r in recs.items()}) for c in corruptions},
-            level,
+            {c: _cell({k: float(np.mean([v[c, s] for s in severities])) for k, v in level.items()})
+             for c in corruptions},
+            {(c, s): _cell({k: v[c, s] for k, v in level.items()}) for c in corruptions for s in severities},
         ))  # fmt: skip
     if runs_dir is not None:
         notes += _agreement(lines, study, Path(runs_dir), preset, protocol)
@@ -183,7 +188,7 @@ def _diff(d: Difference | None, lower_is_better: bool = False) -> list[str]:
 
 def caption(t: RobustnessTable) -> str:
     return (
-        f"{t.title}. Preset `{t.preset}`, seeds {seeds_text([(ln.label, ln.mce.seeds) for ln in t.lines])} "
+        f"{t.title}. Preset `{t.preset}`, seeds {t.seeds_text} "
         "(mean ± sample sd over seeds), "
         f"{t.tree['scans']} held-out source scans of {t.tree['source']} corrupted at {', '.join(t.severities)} "
         f"(tree seed {t.tree['seed']}, digest {t.tree['digest']}). CE_i = Σ_l (1 − mIoU_l) / Σ_l (1 − mIoU_l of "
