@@ -10,6 +10,7 @@ is installed once, not once per session (``shared/reference/harness.md`` section
     nox -s ablation   Tables II (W x K) and III (C / L / Drop)
     nox -s synlidar   Table IV: synthetic SynLiDAR-like -> STF-like
     nox -s robustness the compare study's saved models on Robo3D's eight corruptions: mCE, mRR (seeds 0-2)
+    nox -s results    the committed tables and README's table blocks made again from the committed records
     nox -s regress    rerun results/regress and fail on any changed metric
 
 Options after ``--`` go to the ``stfbench`` command of the session, for example
@@ -124,6 +125,15 @@ def robustness(session: nox.Session) -> None:
     """The compare study's saved models (seeds 0-2) evaluated on the held-out KITTI-like scans corrupted in
     Robo3D's eight ways at three severities (no training); the mCE / mRR table and its heat map."""
     run(session, "stfbench", "robustness", *session.posargs)
+
+
+@nox.session(python=False)
+def results(session: nox.Session) -> None:
+    """Every committed cpu table, made again from the committed records (runs nothing): the four formats
+    in results/tables/cpu and each table's block in README.md; the robustness table once its records exist."""
+    robustness = ["robustness"] * (ROOT / "results" / "robustness").is_dir()
+    for name in ["compare", "weather", "ablation", "synlidar", *robustness]:
+        run(session, "stfbench", "table", name, "--out", "results/tables/cpu", "--readme", "README.md")
 
 
 @nox.session(python=False)

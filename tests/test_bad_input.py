@@ -23,6 +23,7 @@ from stfbench.cli import main
 from stfbench.engine import presets
 from stfbench.records import RecordLock
 from stfbench.synth.worlds import write_semantickitti, write_semanticstf
+from stfbench.tables import readme
 
 TINY = presets.Preset("tiny", "unit tests", 4, 4, 1, batch_size=2, iterations=4, checkpoint_every=2,
                       backbone_params={"width": 256, "channels": 4})  # fmt: skip
@@ -161,7 +162,8 @@ def _unreadable(w: World, monkeypatch, which: str) -> Path:
 
 
 def _record(w: World, text: str | None = None, drop: str | None = None) -> Path:
-    """A records folder for ``table compare --preset tiny``: a good seed 0 and a broken seed 1."""
+    """A records folder for ``table compare --preset tiny``: a good seed 0 and a broken seed 1 (none if
+    neither ``text`` nor ``drop`` is given)."""
     runs = w.tmp / "table-runs"
     folder = runs / "synthetic-kitti-to-synthetic-stf" / "tiny" / "source_only"
     folder.mkdir(parents=True)
@@ -171,8 +173,15 @@ def _record(w: World, text: str | None = None, drop: str | None = None) -> Path:
         bad = {**good, "config": {**good["config"], "seed": 1}}
         del bad[drop]
         text = json.dumps(bad)
-    (folder / "seed1.json").write_text(text)
+    if text is not None:
+        (folder / "seed1.json").write_text(text)
     return runs
+
+
+def _readme(w: World, text: str) -> Path:
+    path = w.tmp / "README.md"
+    path.write_text(text)
+    return path
 
 
 def _torch_file(w: World, payload) -> Path:
@@ -319,6 +328,9 @@ CASES = [
     C("a record without config", lambda w, m: ["table", "compare", "--runs", str(_record(w, drop="config")), "--preset", "tiny"], 2, "seed1.json", "config"),
     C("a record without per-scan matrices", lambda w, m: ["table", "compare", "--runs", str(_record(w, drop="per_scan")), "--preset", "tiny"], 2, "seed1.json", "per_scan"),
     C("a record without environment", lambda w, m: ["table", "compare", "--runs", str(_record(w, drop="environment")), "--preset", "tiny"], 2, "seed1.json", "environment"),
+    C("a README that is not there", lambda w, m: ["table", "compare", "--runs", str(_record(w)), "--preset", "tiny", "--readme", str(w.tmp / "README.md")], 2, "--readme", "README.md", "cannot read"),
+    C("a README without the table's block", lambda w, m: ["table", "compare", "--runs", str(_record(w)), "--preset", "tiny", "--readme", str(_readme(w, "# results\n"))], 2, "README.md", "'compare'", "<!-- end stfbench table compare -->"),
+    C("a README with the table's block twice", lambda w, m: ["table", "compare", "--runs", str(_record(w)), "--preset", "tiny", "--readme", str(_readme(w, 2 * (readme.begin("compare") + "\n" + readme.end("compare") + "\n")))], 2, "README.md", "found 2 and 2"),
     C("a table over no records", lambda w, m: ["table", "compare", "--runs", str(w.tmp), "--preset", "tiny"], 2, "no complete records"),
     C("regress over no records", lambda w, m: ["regress", str(w.tmp)], 2, "no run records"),
     C("viz of a missing scan", lambda w, m: ["viz", str(w.tmp / "x.bin"), "--out", str(w.tmp / "x.png")], 2, "no such scan file"),

@@ -11,7 +11,7 @@ import pytest
 
 from stfbench.methods import METHODS
 from stfbench.studies import STUDIES
-from stfbench.tables import TABLES, build, render
+from stfbench.tables import TABLES, build, readme, render
 
 REPO = Path(__file__).resolve().parents[1]
 RUNS = REPO / "results" / "runs"
@@ -29,11 +29,11 @@ def test_committed_tables_regenerate_from_the_committed_records(regenerated, nam
         assert (TABLES_DIR / f"{name}.{ext}").read_text() == render(regenerated[name], fmt), f"{name}.{ext}"
 
 
-def test_the_readme_shows_the_committed_main_and_weather_tables(regenerated):
-    readme = (REPO / "README.md").read_text()
-    for name in ("compare", "weather"):
-        measured = render(regenerated[name], "markdown", reported=False).rstrip()
-        assert measured in readme, f"README's {name} table differs from results/tables/cpu/{name}.md"
+@pytest.mark.parametrize("name", list(TABLES))
+def test_the_readme_shows_each_committed_table_as_measured(regenerated, name):
+    held = readme.block((REPO / "README.md").read_text(), name)
+    measured = render(regenerated[name], "markdown", reported=False)
+    assert held.strip() == measured.strip(), f"README's {name} table is stale: run `nox -s results`"
 
 
 def test_the_cpu_study_covers_every_method_with_five_seeds_and_every_ablation_row(regenerated):

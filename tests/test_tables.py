@@ -18,7 +18,7 @@ from stfbench.metrics import ConfusionMatrix, mean_iou, sparse
 from stfbench.records import FORMAT, record_path
 from stfbench.stats import Cell, Runs, paired_difference
 from stfbench.studies import STUDIES
-from stfbench.tables import TABLES, build, paper_notes, render
+from stfbench.tables import TABLES, build, paper_notes, readme, render
 
 REPO = Path(__file__).resolve().parents[1]
 SCHEDULE = presets.PRESETS["cpu"].schedule()
@@ -322,6 +322,21 @@ def test_table_cli_errors_name_the_folder(tmp_path, capsys):
     assert main(["table", "compare", "--runs", str(tmp_path / "none")]) == 2
     err = capsys.readouterr().err
     assert "no complete records for study compare" in err and str(tmp_path / "none") in err
+
+
+def test_the_readme_gets_the_measured_table_between_its_markers_and_nothing_else_changes(tmp_path, capsys):
+    runs, path = _study_runs(tmp_path), tmp_path / "README.md"
+    before, after = "# Results\n\nprose before\n\n", "\nprose after, quoting +1.00 [+0.50, +1.50]\n"
+    path.write_text(before + readme.begin("compare") + "\nstale table\n" + readme.end("compare") + "\n" + after)
+    argv = ["table", "compare", "--runs", str(runs), "--preset", "cpu", "--readme", str(path)]
+    assert main(argv) == 0 and f"wrote {path}" in capsys.readouterr().out
+    text = path.read_text()
+    assert text.startswith(before + readme.begin("compare") + "\n")
+    assert text.endswith(readme.end("compare") + "\n" + after)
+    held = readme.block(text, "compare")
+    assert held.strip() == render(build("compare", runs), "markdown", reported=False).strip()
+    assert "stale table" not in text and "| Ours (lga)" in held and "Reported by the paper" not in held
+    assert main(argv) == 0 and path.read_text() == text and "unchanged" in capsys.readouterr().out
 
 
 def test_every_study_row_is_a_distinct_run_and_compare_covers_every_method():

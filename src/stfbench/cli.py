@@ -326,18 +326,21 @@ def _table(args: argparse.Namespace) -> int:
 
         t = table.build(Path(args.robustness), args.preset, args.tree, args.protocol, seeds=args.seeds,
                         runs_dir=Path(args.runs))  # fmt: skip
-        if args.out:
-            for path in table.write_all(t, Path(args.out)):
-                print(f"wrote {path}")
-        else:
-            print(table.render(t, args.format), end="")
-        return 0
-    tables = build(args.name, Path(args.runs), args.preset, args.protocol, skip_unreadable=args.skip_unreadable)
-    if args.out:
-        for path in write_all(args.name, tables, Path(args.out)):
-            print(f"wrote {path}")
+        written = table.write_all(t, Path(args.out)) if args.out else []
+        measured, text = table.markdown(t), lambda fmt: table.render(t, fmt)
     else:
-        print(render(tables, args.format), end="")
+        t = build(args.name, Path(args.runs), args.preset, args.protocol, skip_unreadable=args.skip_unreadable)
+        written = write_all(args.name, t, Path(args.out)) if args.out else []
+        measured, text = render(t, "markdown", reported=False), lambda fmt: render(t, fmt)
+    for path in written:
+        print(f"wrote {path}")
+    if args.readme:
+        from .tables import readme
+
+        changed = readme.refresh(Path(args.readme), args.name, measured)
+        print(f"{'wrote' if changed else 'unchanged:'} {args.readme} (table {args.name})")
+    if not args.out and not args.readme:
+        print(text(args.format), end="")
     return 0
 
 
@@ -576,6 +579,8 @@ def build_parser() -> argparse.ArgumentParser:
     table.add_argument("--protocol", default="semantickitti", choices=("semantickitti", "mmdet3d", "pointdr"))
     table.add_argument("--format", default="markdown", choices=FORMATS, help="printed format (default markdown)")
     table.add_argument("--out", metavar="DIR", help="write NAME.md, .tex, .csv and .json there instead of printing")
+    table.add_argument("--readme", metavar="FILE", help="also put the measured table (no paper rows) in FILE's block "
+                       "for NAME, between its two marker lines (see stfbench.tables.readme)")  # fmt: skip
     table.add_argument("--skip-unreadable", action="store_true", help=skip_help)
     table.set_defaults(func=_table)
 
