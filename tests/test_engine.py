@@ -373,6 +373,24 @@ def test_file_digests_are_cached_until_a_file_changes(tmp_path, monkeypatch):
     assert data.fingerprint(dataset, range(len(dataset))) != first and len(reads) == n_files + 1
 
 
+def test_runs_finishing_together_keep_each_others_cached_digests(tmp_path, monkeypatch):
+    """Two runs (``--jobs 2``) open the cache, each digests its own files, and both write it back: the
+    second to finish adds to what the first wrote instead of replacing it."""
+    import stfbench.engine.digests as data
+
+    monkeypatch.setenv("STFBENCH_CACHE", str(tmp_path / "cache"))
+    files = [tmp_path / f"scan{k}.bin" for k in range(3)]
+    for k, f in enumerate(files):
+        f.write_bytes(bytes([k]) * 10)
+    with data._DigestCache() as first:
+        first.digest(files[0])
+    with data._DigestCache() as one, data._DigestCache() as two:  # both read the cache before either writes
+        one.digest(files[1])
+        two.digest(files[2])
+    with data._DigestCache() as later:
+        assert set(later.entries) == {str(f.resolve()) for f in files}
+
+
 def test_stale_temporaries_of_a_record_are_removed_and_files_follow_the_umask(tmp_path, tiny):
     from stfbench.records import config_hash, record_path
 

@@ -36,13 +36,15 @@ class _DigestCache:
     """SHA-256 digests of files, kept in ``<cache>/digests.json`` keyed by what changes with a file's bytes.
 
     The key is (size, inode, mtime_ns, ctime_ns): a rewrite in place changes the modification times
-    even when the size stays. An unwritable cache folder just means no caching.
+    even when the size stays. An unwritable cache folder just means no caching. Runs started together
+    (``--jobs``) each add their new digests to what the file holds when they finish, under a lock, so
+    none loses another's.
     """
 
     def __init__(self) -> None:
         self.path = cache_root() / "digests.json"
         self.entries: dict[str, list] = {}
-        self.dirty = False
+        self.new: dict[str, list] = {}
 
     def __enter__(self) -> _DigestCache:
         try:
@@ -52,13 +54,23 @@ class _DigestCache:
         return self
 
     def __exit__(self, *exc) -> None:
-        if self.dirty and exc[0] is None:
-            from ..formats import write_bytes_atomic
+        if not self.new or exc[0] is not None:
+            return
+        import fcntl
 
-            try:
-                write_bytes_atomic(self.path, json.dumps(self.entries).encode())
-            except StfbenchError:
-                pass  # a cache that cannot be written costs time, not correctness
+        from ..formats import write_bytes_atomic
+
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            with open(self.path.with_name(self.path.name + ".lock"), "a") as lock:
+                fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes
+                try:
+                    entries = json.loads(self.path.read_text())
+                except (OSError, ValueError):
+                    entries = {}
+                write_bytes_atomic(self.path, json.dumps({**entries, **self.new}).encode())
+        except (OSError, StfbenchError):
+            pass  # a cache that cannot be written costs time, not correctness
 
     def digest(self, path: Path) -> str:
         try:
@@ -76,8 +88,7 @@ class _DigestCache:
             return "missing"  # reported, with the file's name, when the run reads it
         except OSError as err:
             raise DataError(path, f"cannot read: {err.strerror or err}") from None
-        self.entries[name] = [*key, value]
-        self.dirty = True
+        self.entries[name] = self.new[name] = [*key, value]
         return value
 
 
