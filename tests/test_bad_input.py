@@ -12,11 +12,12 @@ import json
 import os
 import shutil
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 import pytest
+import tiny_preset  # tests/tiny_preset.py
 import torch
 
 from stfbench.cli import main
@@ -25,8 +26,7 @@ from stfbench.records import RecordLock
 from stfbench.synth.worlds import write_semantickitti, write_semanticstf
 from stfbench.tables import readme
 
-TINY = presets.Preset("tiny", "unit tests", 4, 4, 1, batch_size=2, iterations=4, checkpoint_every=2,
-                      backbone_params={"width": 256, "channels": 4})  # fmt: skip
+TINY = replace(tiny_preset.TINY, checkpoint_every=2)
 
 
 @dataclass

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import tiny_preset  # tests/tiny_preset.py
 import torch
 
 import stfbench.datasets
@@ -26,8 +27,7 @@ from stfbench.errors import StfbenchError
 from stfbench.methods import METHODS, Method
 from stfbench.metrics import dense
 
-TINY = presets.Preset("tiny", "unit tests", 4, 4, 1, batch_size=2, iterations=6, checkpoint_every=3,
-                      backbone_params={"width": 256, "channels": 4})  # fmt: skip
+TINY = replace(tiny_preset.TINY, iterations=6, checkpoint_every=3)
 
 
 @pytest.fixture(autouse=True, scope="module")

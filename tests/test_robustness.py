@@ -4,9 +4,11 @@ evaluated on it with no training, mCE and mRR as their equations say, the table 
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
+import tiny_preset  # tests/tiny_preset.py
 
 from stfbench import robustness as rb
 from stfbench.cli import main
@@ -15,8 +17,7 @@ from stfbench.engine import presets
 from stfbench.errors import StfbenchError
 from stfbench.stats import Cell, paired_seed_difference
 
-TINY = presets.Preset("tiny", "unit tests", 4, 4, 2, batch_size=2, iterations=4, checkpoint_every=4,
-                      backbone_params={"width": 256, "channels": 4})  # fmt: skip
+TINY = replace(tiny_preset.TINY, source_val_scans=2)
 
 
 def _record(clean: float, levels: dict[str, list[float]]) -> dict:

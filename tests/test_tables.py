@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from tiny_preset import TINY  # tests/tiny_preset.py
 
 from stfbench.cli import main
 from stfbench.engine import presets, regress
@@ -382,10 +383,6 @@ def test_the_noxfile_method_session_runs_the_named_method_and_asks_stfbench_for_
     calls.clear()
     scope["robustness"](Session(["--preset", "quick"]))  # issue #16's session: evaluation and table, no training
     assert calls == [("stfbench", "robustness", "--preset", "quick")]
-
-
-TINY = presets.Preset("tiny", "unit tests", 4, 4, 1, batch_size=2, iterations=4, checkpoint_every=4,
-                      backbone_params={"width": 256, "channels": 4})  # fmt: skip
 
 
 def test_regress_reproduces_exactly_and_names_the_method_and_metric_that_moved(tmp_path, monkeypatch):
