@@ -48,6 +48,14 @@ def test_ce_and_rr_are_robo3ds_ratios_and_the_baseline_scores_100():
     assert rb.mrr(unchanged) == 1.0
 
 
+def test_ce_and_rr_without_a_denominator_are_refused_not_nan():
+    perfect = _record(1.0, {"fog": [1.0] * 3})
+    with pytest.raises(StfbenchError, match="CE of fog: the baseline's mIoU is 1.0000"):
+        rb.corruption_errors(_record(0.5, {"fog": [0.4] * 3}), perfect)
+    with pytest.raises(StfbenchError, match="clean mIoU is 0.0000, so the resilience rate is undefined"):
+        rb.resilience_rates(_record(0.0, {"fog": [0.1] * 3}))
+
+
 def test_the_paired_seed_interval_is_a_t_interval_and_says_which_way_is_better():
     a, b = Cell((10.0, 12.0, 14.0), (0, 1, 2)), Cell((9.0, 10.0, 11.0), (0, 1, 2))
     d = paired_seed_difference(a, b)  # differences 1, 2, 3: mean 2, sd 1, t(0.975, 2) = 4.303

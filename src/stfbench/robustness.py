@@ -274,10 +274,15 @@ def corruption_errors(record: Mapping[str, Any], baseline: Mapping[str, Any], pr
 
 
 def resilience_rates(record: Mapping[str, Any], protocol: str = "semantickitti") -> dict[str, float]:
-    """``RR_i`` (fractions) of every corruption of ``record``: its mean level mIoU over its clean mIoU."""
+    """``RR_i`` (fractions) of every corruption of ``record``: its mean level mIoU over its clean mIoU.
+    A model with a clean mIoU of 0 has learned nothing, and its RR is refused, not NaN (as CE is)."""
     clean = level_miou(record, protocol=protocol)
-    return {c: (float(np.mean([level_miou(record, c, s, protocol) for s in levels])) / clean if clean > 0
-                else float("nan")) for c, levels in record["levels"].items()}  # fmt: skip
+    if not clean > 0:
+        config = record.get("config", {})
+        raise StfbenchError(f"RR of {config.get('variant', 'a model')} seed {config.get('seed', '?')}: its clean "
+                            f"mIoU is {clean:.4f}, so the resilience rate is undefined")  # fmt: skip
+    return {c: float(np.mean([level_miou(record, c, s, protocol) for s in levels])) / clean
+            for c, levels in record["levels"].items()}  # fmt: skip
 
 
 def mce(record: Mapping[str, Any], baseline: Mapping[str, Any], protocol: str = "semantickitti") -> float:
