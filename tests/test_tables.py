@@ -319,6 +319,19 @@ def test_records_of_different_environments_are_stated_under_the_table(tmp_path):
         assert "Records made in different environments" in render([table], fmt)
 
 
+def test_the_cost_of_a_tables_runs_is_stated_under_it_resumed_runs_at_their_own_rate(tmp_path):
+    runs = tmp_path / "runs"
+    for seed, (train_s, resumed_at) in enumerate([(600.0, None), (60.0, 900), (900.0, None)]):
+        rec = record("source_only", seed, [cm(20, 10)])
+        rec["timing"] = {"data_s": 1.0, "train_s": train_s, "eval_s": 29.0}
+        rec["training"] = {"iterations": 1000, "resumed_at": resumed_at}
+        write(runs, rec)
+    (table,) = build("compare", runs, reps=10)
+    # 630 s, 30 + 60 * 1000 / 100 = 630 s, 930 s: 2190 s in all, median 10.5 min, longest 15.5 min
+    assert ("Cost by the records' clocks: 3 runs, 0.6 h in all (one thread each; median 10.5 min a run, longest "
+            "15.5); 1 resumed from a checkpoint, counted at their own rate over the whole schedule.") in table.notes
+
+
 def test_table_cli_errors_name_the_folder(tmp_path, capsys):
     assert main(["table", "compare", "--runs", str(tmp_path / "none")]) == 2
     err = capsys.readouterr().err

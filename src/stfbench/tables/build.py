@@ -22,7 +22,7 @@ Every record of a table must share one schedule and one data fingerprint (the pr
 schedules); a table over mixed records is refused. A record that cannot be read fails the table, naming
 the file and why, unless ``skip_unreadable`` (then it is left out and listed under the table); records
 made in different environments (stfbench version, commit, threads, device, torch, CPU kernels) are
-stated under the table with how many runs each has.
+stated under the table with how many runs each has, and so is what the runs cost by their own clocks.
 """
 
 from __future__ import annotations
@@ -31,6 +31,7 @@ import json
 from dataclasses import dataclass, field
 from itertools import pairwise
 from pathlib import Path
+from statistics import median
 from typing import Any
 
 from ..errors import StfbenchError
@@ -174,7 +175,7 @@ def load_runs(
         )  # fmt: skip
     _same_schedule(found, base)
     notes = [f"Left out, unreadable: {'; '.join(bad)}."] if bad else []
-    return found, missing, notes + environment_notes(found)
+    return found, missing, notes + environment_notes(found) + cost_notes(found)
 
 
 #: The environment fields that can change a run's numbers or say which code made it.
@@ -195,6 +196,29 @@ def environment_notes(runs: list[Runs]) -> list[str]:
         if len(counts) > 1:
             parts.append(f"{key} " + ", ".join(f"{v} ({n} runs)" for v, n in sorted(counts.items())))
     return [f"Records made in different environments: {'; '.join(parts)}."] if parts else []
+
+
+def run_seconds(record: dict[str, Any]) -> float:
+    """What one run cost by its record's own clock: data, training and evaluation seconds. A run resumed
+    from a checkpoint at iteration ``r`` of ``T`` timed only its last ``T - r`` iterations; its training is
+    counted at that rate over all ``T``."""
+    timing, training = record["timing"], record.get("training", {})
+    total, resumed = training.get("iterations"), training.get("resumed_at")
+    train = timing["train_s"] * (total / (total - resumed) if resumed and total and total > resumed else 1)
+    return timing.get("data_s", 0.0) + train + timing.get("eval_s", 0.0)
+
+
+def cost_notes(runs: list[Runs]) -> list[str]:
+    """One sentence: how long the table's runs took in all, by their records' clocks (one thread each)."""
+    records = [record for r in runs for record in r.records.values() if "timing" in record]
+    if not records:
+        return []
+    seconds = [run_seconds(record) for record in records]
+    resumed = sum(bool(record.get("training", {}).get("resumed_at")) for record in records)
+    return [f"Cost by the records' clocks: {len(records)} runs, {sum(seconds) / 3600:.1f} h in all (one thread "
+            f"each; median {median(seconds) / 60:.1f} min a run, longest {max(seconds) / 60:.1f})"
+            + (f"; {resumed} resumed from a checkpoint, counted at their own rate over the whole schedule" if resumed
+               else "") + "."]  # fmt: skip
 
 
 def load_references(study: Study, runs_dir: Path, preset: str, rows: list[Runs]) -> tuple[list[Runs], list[str]]:
