@@ -26,6 +26,7 @@ from stfbench.engine.train import build
 from stfbench.errors import StfbenchError
 from stfbench.methods import METHODS, Method
 from stfbench.metrics import dense
+from stfbench.tables.build import run_seconds
 
 TINY = replace(tiny_preset.TINY, iterations=6, checkpoint_every=3)
 
@@ -205,6 +206,10 @@ def test_an_interrupted_run_resumes_to_the_same_metrics(tmp_path, ci_runs):
     assert resumed["training"]["resumed_at"] == 25
     assert resumed["confusion"] == ci_runs[0]["confusion"]
     assert resumed["training"]["curve"] == ci_runs[0]["training"]["curve"]
+    timing = resumed["timing"]  # the checkpoint kept the first 25 steps' seconds: the record has the whole run's
+    assert timing["train_s_before_resume"] > 0 and "train_s_before_resume" not in ci_runs[0]["timing"]
+    whole = timing["data_s"] + timing["train_s"] + timing["train_s_before_resume"] + timing["eval_s"]
+    assert run_seconds(resumed) == whole
 
 
 def test_ctrl_c_with_two_jobs_stops_every_worker_keeps_checkpoints_and_resumes_bit_identically(tmp_path, ci_runs):

@@ -328,8 +328,10 @@ def test_the_cost_of_a_tables_runs_is_stated_under_it_resumed_runs_at_their_own_
         write(runs, rec)
     (table,) = build("compare", runs, reps=10)
     # 630 s, 30 + 60 * 1000 / 100 = 630 s, 930 s: 2190 s in all, median 10.5 min, longest 15.5 min
-    assert ("Cost by the records' clocks: 3 runs, 0.6 h in all (one thread each; median 10.5 min a run, longest "
-            "15.5); 1 resumed from a checkpoint, counted at their own rate over the whole schedule.") in table.notes
+    assert (
+        "Cost by the records' clocks: 3 runs, 0.6 h in all (one thread each; median 10.5 min a run, longest "
+        "15.5); 1 resumed from a checkpoint that kept no time, counted at their own rate over the whole schedule."
+    ) in table.notes
 
 
 def test_table_cli_errors_name_the_folder(tmp_path, capsys):

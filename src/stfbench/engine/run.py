@@ -196,12 +196,14 @@ def _execute(job: Job, request: Request, world: World, progress) -> dict[str, An
         },  # fmt: skip
         "timing": {
             "data_s": round(data_s, 3),
-            "train_s": round(trained.seconds, 3),
+            "train_s": round(trained.seconds, 3),  # this process's; a resumed run's earlier ones follow
             "eval_s": round(result.seconds, 3),
         },
         "environment": environment(request.device, request.threads),
         "checkpoint": str(job.checkpoint),
     }
+    if trained.resumed_at and trained.seconds_before is not None:
+        record["timing"]["train_s_before_resume"] = round(trained.seconds_before, 3)
     if world.main:
         write_record(job.record, record)
     return record

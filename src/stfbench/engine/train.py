@@ -45,6 +45,7 @@ class Trained:
     iterations: int = 0
     stats: dict[str, list[float]] = field(default_factory=dict)  # per-step values of what the method logged
     kept: list[tuple[int, float, dict[str, torch.Tensor]]] = field(default_factory=list)  # (iteration, s, weights)
+    seconds_before: float | None = 0.0  # training seconds before a resume, from the checkpoint (None: unknown)
 
 
 def configure_torch(threads: int, device: str) -> None:
@@ -163,7 +164,7 @@ def train(
     modules = method.modules()
     params = list(backbone.parameters()) + (list(modules.parameters()) if modules is not None else [])
     optimizer = make_optimizer(preset, params)
-    start, curve, stats = 0, [], {}
+    start, curve, stats, before = 0, [], {}, 0.0
     sums: dict[str, float] = {}  # the loss sums of the curve's current chunk (kept across a resume)
     count = 0
     if resume and checkpoint.is_file():
@@ -175,6 +176,7 @@ def train(
             optimizer.load_state_dict(state["optimizer"])
             method.load_state(state["method_state"])
             start, curve, stats = state["iteration"], state["curve"], state.get("stats", {})
+            before = state.get("seconds")  # absent from checkpoints written before it was kept
             sums, count = dict(state.get("partial", {}).get("sums", {})), int(state.get("partial", {}).get("count", 0))
     order = streams.order(len(source), total * preset.batch_size)
 
@@ -185,6 +187,7 @@ def train(
             "backbone": backbone.state_dict(), "modules": None if modules is None else modules.state_dict(),
             "optimizer": optimizer.state_dict(), "method_state": method.state(), "curve": curve, "stats": stats,
             "partial": {"sums": dict(sums), "count": count},
+            "seconds": None if before is None else before + time.perf_counter() - t0,
         }  # fmt: skip
 
     t0 = time.perf_counter()
@@ -244,4 +247,4 @@ def train(
             if stopping:
                 raise Interrupted(f"interrupted after step {done} of {total}; the checkpoint {checkpoint} is kept: "
                                   "run the same command again to resume")  # fmt: skip
-    return Trained(backbone, method, curve, time.perf_counter() - t0, start, total, stats, kept)
+    return Trained(backbone, method, curve, time.perf_counter() - t0, start, total, stats, kept, before)

@@ -200,11 +200,15 @@ def environment_notes(runs: list[Runs]) -> list[str]:
 
 def run_seconds(record: dict[str, Any]) -> float:
     """What one run cost by its record's own clock: data, training and evaluation seconds. A run resumed
-    from a checkpoint at iteration ``r`` of ``T`` timed only its last ``T - r`` iterations; its training is
-    counted at that rate over all ``T``."""
+    from a checkpoint adds the training seconds the checkpoint kept (``train_s_before_resume``); records
+    made before checkpoints kept them timed only the last ``T - r`` iterations after a resume at ``r`` of
+    ``T``, and their training is counted at that rate over all ``T``."""
     timing, training = record["timing"], record.get("training", {})
     total, resumed = training.get("iterations"), training.get("resumed_at")
-    train = timing["train_s"] * (total / (total - resumed) if resumed and total and total > resumed else 1)
+    if "train_s_before_resume" in timing:
+        train = timing["train_s"] + timing["train_s_before_resume"]
+    else:
+        train = timing["train_s"] * (total / (total - resumed) if resumed and total and total > resumed else 1)
     return timing.get("data_s", 0.0) + train + timing.get("eval_s", 0.0)
 
 
@@ -214,11 +218,14 @@ def cost_notes(runs: list[Runs]) -> list[str]:
     if not records:
         return []
     seconds = [run_seconds(record) for record in records]
-    resumed = sum(bool(record.get("training", {}).get("resumed_at")) for record in records)
-    return [f"Cost by the records' clocks: {len(records)} runs, {sum(seconds) / 3600:.1f} h in all (one thread "
-            f"each; median {median(seconds) / 60:.1f} min a run, longest {max(seconds) / 60:.1f})"
-            + (f"; {resumed} resumed from a checkpoint, counted at their own rate over the whole schedule" if resumed
-               else "") + "."]  # fmt: skip
+    guessed = [r for r in records if r.get("training", {}).get("resumed_at") and "train_s_before_resume" not in
+               r["timing"]]  # fmt: skip
+    text = (f"Cost by the records' clocks: {len(records)} runs, {sum(seconds) / 3600:.1f} h in all (one thread each; "
+            f"median {median(seconds) / 60:.1f} min a run, longest {max(seconds) / 60:.1f})")  # fmt: skip
+    if guessed:
+        text += (f"; {len(guessed)} resumed from a checkpoint that kept no time, counted at their own rate over the "
+                 "whole schedule")  # fmt: skip
+    return [text + "."]
 
 
 def load_references(study: Study, runs_dir: Path, preset: str, rows: list[Runs]) -> tuple[list[Runs], list[str]]:
