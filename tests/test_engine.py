@@ -26,7 +26,7 @@ from stfbench.engine.train import build
 from stfbench.errors import StfbenchError
 from stfbench.methods import METHODS, Method
 from stfbench.metrics import dense
-from stfbench.tables.build import run_seconds
+from stfbench.records import run_seconds
 
 TINY = replace(tiny_preset.TINY, iterations=6, checkpoint_every=3)
 
@@ -210,6 +210,55 @@ def test_an_interrupted_run_resumes_to_the_same_metrics(tmp_path, ci_runs):
     assert timing["train_s_before_resume"] > 0 and "train_s_before_resume" not in ci_runs[0]["timing"]
     whole = timing["data_s"] + timing["train_s"] + timing["train_s_before_resume"] + timing["eval_s"]
     assert run_seconds(resumed) == whole
+
+
+def test_a_dry_run_says_what_would_be_reused_resumed_and_run_with_estimates_and_runs_nothing(tmp_path, tiny, capsys):
+    from stfbench.engine.run import preview
+
+    only(run(request(tmp_path, preset="tiny")))  # seed 0 complete
+
+    def progress(label, done, total):
+        if label.startswith("train") and done == 3:
+            signal.raise_signal(signal.SIGINT)
+
+    with pytest.raises(StfbenchError, match="interrupted after step 3 of 6"):
+        run(request(tmp_path, preset="tiny", seeds=[1]), progress=progress)  # seed 1 checkpointed at step 3
+    files = {p: p.stat().st_mtime_ns for p in tmp_path.rglob("*") if p.is_file()}
+    planned = preview(request(tmp_path, preset="tiny", seeds=[0, 1, 2]))
+    assert [(p.job.config["seed"], p.action, p.at, p.total) for p in planned] == [
+        (0, "reuse", 6, 6), (1, "resume", 3, 6), (2, "run", 0, 6)]  # fmt: skip
+    seconds = run_seconds(json.loads(planned[0].job.record.read_text()))
+    assert planned[2].estimate == seconds and planned[2].basis == "median of 1 record of this variant"
+    assert planned[1].estimate == pytest.approx(seconds / 2)  # half the steps are left
+    argv = ["run", "--method", "source_only", "--seeds", "0", "1", "2", "--preset", "tiny", "--runs",
+            str(tmp_path / "runs"), "--checkpoints", str(tmp_path / "ck"), "--dry-run"]  # fmt: skip
+    assert main(argv) == 0
+    out = capsys.readouterr().out
+    assert "reuse  source_only seed 0: complete" in out and "resume source_only seed 1 at step 3 of 6: about" in out
+    assert "3 runs: 1 complete, 2 to run (1 resumed from a checkpoint); nothing was run." in out
+    assert {p: p.stat().st_mtime_ns for p in tmp_path.rglob("*") if p.is_file()} == files  # nothing written
+
+
+def test_run_costs_estimate_from_the_variant_then_the_method_and_never_across_schedules(tmp_path):
+    from stfbench.records import FORMAT, RunCosts
+
+    def write(variant: str, seed: int, train_s: float, schedule: str = "a") -> None:
+        folder = tmp_path / "runs" / "s-to-t" / "cpu" / variant
+        folder.mkdir(parents=True, exist_ok=True)
+        config = dict.fromkeys(("preset", "backbone", "source", "target", "data"), "x")
+        config.update(method=variant.split("[")[0], variant=variant, seed=seed, schedule={"s": schedule})
+        record = {"format": FORMAT, "status": "complete", "config": config, "per_scan": [],
+                  "timing": {"data_s": 0.0, "train_s": train_s, "eval_s": 0.0}, "training": {},
+                  **dict.fromkeys(("config_hash", "metrics", "confusion", "environment"), {})}  # fmt: skip
+        (folder / f"seed{seed}.json").write_text(json.dumps(record))
+
+    write("lga", 0, 100.0), write("lga", 1, 300.0), write("lga[k=8]", 0, 50.0), write("dropout", 0, 9.0, "b")
+    costs = RunCosts(tmp_path / "runs")
+    config = lambda variant, schedule="a": {"method": variant.split("[")[0], "variant": variant,  # noqa: E731
+                                            "schedule": {"s": schedule}}  # fmt: skip
+    assert costs.estimate(config("lga")) == (200.0, "median of 2 records of this variant")
+    assert costs.estimate(config("lga[window=512]")) == (100.0, "median of 3 records of lga's variants")
+    assert costs.estimate(config("dropout"))[0] is None  # its only record has another schedule
 
 
 def test_ctrl_c_with_two_jobs_stops_every_worker_keeps_checkpoints_and_resumes_bit_identically(tmp_path, ci_runs):

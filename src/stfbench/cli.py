@@ -167,6 +167,10 @@ def _run(args: argparse.Namespace) -> int:
         checkpoints=Path(args.checkpoints), force=args.force,
     )  # fmt: skip
 
+    if args.dry_run:
+        from .engine.run import preview
+
+        return _dry_run(preview(request, _Bars()), args.jobs)
     main_rank = os.environ.get("RANK", "0") == "0"  # under torchrun only rank 0 reports (and writes)
 
     def report(job, record, err, reused):
@@ -210,6 +214,14 @@ def _study(args: argparse.Namespace) -> int:
     from .tables import build, render, write_all
 
     studies, names = needed([args.name])
+    if args.dry_run:
+        from .engine.run import preview
+        from .records import RunCosts
+
+        costs = RunCosts(Path(args.runs))  # read once for every study
+        return _dry_run([planned for study in studies for request in requests(
+            study, args.preset, args.seeds, runs_dir=Path(args.runs), jobs=args.jobs, force=args.force)
+            for planned in preview(request, _Bars(), costs)], args.jobs)  # fmt: skip
     failed = False
     for study in studies:
         print(f"study {study.name}: {study.title}")
@@ -229,6 +241,33 @@ def _study(args: argparse.Namespace) -> int:
         print()
         print(render([table], "markdown", reported=False).rstrip())
     return 1 if failed else 0
+
+
+def _dry_run(planned: list, jobs: int) -> int:
+    """``--dry-run``: one line per run (reuse, resume or run, with its estimate), then the totals."""
+    seen: dict = {}
+    for p in planned:  # two studies can share a run (Table I's rows in the ablations)
+        seen.setdefault(p.job.record, p)
+    for p in seen.values():
+        c = p.job.config
+        where = f" at step {p.at} of {p.total}" if p.action == "resume" else ""
+        if p.action == "reuse":
+            cost = "complete"
+        elif p.estimate is None:
+            cost = p.basis
+        else:
+            cost = f"about {p.estimate / 60:.0f} min ({p.basis})"
+        print(f"{p.action:<7}{c['variant']} seed {c['seed']}{where}: {cost}  [{p.job.record}]")
+    todo = [p for p in seen.values() if p.action != "reuse"]
+    known = [p.estimate for p in todo if p.estimate is not None]
+    hours = sum(known) / 3600
+    print(f"\n{len(seen)} runs: {len(seen) - len(todo)} complete, {len(todo)} to run "
+          f"({sum(p.action == 'resume' for p in todo)} resumed from a checkpoint); nothing was run.")  # fmt: skip
+    if todo:
+        unknown = f", not counting {len(todo) - len(known)} without an estimate" if len(known) < len(todo) else ""
+        print(f"About {hours:.1f} h of one thread{unknown}, at the pace of the records the estimates are from: "
+              f"with --jobs {jobs}, about {hours / jobs:.1f} h.")  # fmt: skip
+    return 0
 
 
 def _report(job, record, err, reused) -> None:
@@ -431,6 +470,10 @@ def _presets(args: argparse.Namespace) -> int:
     return 0
 
 
+DRY_RUN = ("run nothing: list each run as complete, to resume or to run, with its time estimated from the "
+           "complete records of the same variant and schedule, and the total")  # fmt: skip
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="stfbench", description=__doc__.splitlines()[0])
     parser.add_argument("--version", action="version", version=f"stfbench {__version__}")
@@ -504,6 +547,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--runs", default="results/runs", help="records folder (default results/runs)")
     run.add_argument("--checkpoints", default=".stfbench/checkpoints", help="checkpoint folder")
     run.add_argument("--force", action="store_true", help="rerun even where a complete record exists")
+    run.add_argument("--dry-run", action="store_true", help=DRY_RUN)
     run.set_defaults(func=_run)
 
     ev = commands.add_parser("eval", help="evaluate a saved model on a target")
@@ -533,6 +577,7 @@ def build_parser() -> argparse.ArgumentParser:
     study.add_argument("--force", action="store_true", help="rerun even where a complete record exists")
     skip_help = "leave out records that cannot be read (listed under the table) instead of failing"
     study.add_argument("--skip-unreadable", action="store_true", help=skip_help)
+    study.add_argument("--dry-run", action="store_true", help=DRY_RUN)
     study.set_defaults(func=_study)
 
     corrupt = commands.add_parser("corrupt", help="write the held-out source scans corrupted as SemanticKITTI-C",

@@ -20,6 +20,7 @@ import hashlib
 import importlib.metadata
 import json
 import platform
+import statistics
 import subprocess
 from pathlib import Path
 from typing import Any
@@ -198,6 +199,49 @@ def step_statistics(stats: dict[str, list[float]]) -> dict[str, dict[str, Any]]:
             "values": [float(f"{x:.6g}") for x in values],
         }  # fmt: skip
     return out
+
+
+def run_seconds(record: dict[str, Any]) -> float:
+    """What one run cost by its record's own clock: data, training and evaluation seconds. A run resumed
+    from a checkpoint adds the training seconds the checkpoint kept (``train_s_before_resume``); records
+    made before checkpoints kept them timed only the last ``T - r`` iterations after a resume at ``r`` of
+    ``T``, and their training is counted at that rate over all ``T``."""
+    timing, training = record["timing"], record.get("training", {})
+    total, resumed = training.get("iterations"), training.get("resumed_at")
+    if "train_s_before_resume" in timing:
+        train = timing["train_s"] + timing["train_s_before_resume"]
+    else:
+        train = timing["train_s"] * (total / (total - resumed) if resumed and total and total > resumed else 1)
+    return timing.get("data_s", 0.0) + train + timing.get("eval_s", 0.0)
+
+
+class RunCosts:
+    """Seconds per run (:func:`run_seconds`) of the complete records under a folder, by variant and by
+    method, each for one schedule: what ``--dry-run`` estimates a run from."""
+
+    def __init__(self, runs_dir: Path) -> None:
+        self.by_variant: dict[tuple[str, str], list[float]] = {}
+        self.by_method: dict[tuple[str, str], list[float]] = {}
+        for path in sorted(Path(runs_dir).rglob("seed*.json")):
+            record = load_record(path)
+            if record is None or "timing" not in record:
+                continue
+            config, seconds = record["config"], run_seconds(record)
+            schedule = json.dumps(config["schedule"], sort_keys=True)
+            self.by_variant.setdefault((config["variant"], schedule), []).append(seconds)
+            self.by_method.setdefault((config["method"], schedule), []).append(seconds)
+
+    def estimate(self, config: dict[str, Any]) -> tuple[float | None, str]:
+        """The median seconds of the records of ``config``'s variant with its schedule (any source and
+        target), else of its method's variants, and what the estimate is from."""
+        schedule = json.dumps(config["schedule"], sort_keys=True)
+        for table, name, what in ((self.by_variant, config["variant"], "this variant"),
+                                  (self.by_method, config["method"], f"{config['method']}'s variants")):  # fmt: skip
+            seconds = table.get((name, schedule))
+            if seconds:
+                plural = "s" * (len(seconds) > 1)
+                return statistics.median(seconds), f"median of {len(seconds)} record{plural} of {what}"
+        return None, "no estimate: no complete record of this method and schedule yet"
 
 
 def metrics(confusion: WeatherConfusion) -> dict[str, Any]:

@@ -24,6 +24,7 @@ from ..methods import METHODS, get_method, method_params, variant_name
 from ..records import (
     FORMAT,
     RecordLock,
+    RunCosts,
     config_differences,
     config_hash,
     environment,
@@ -38,7 +39,7 @@ from .ddp import SOLO, World, init_world
 from .evaluate import evaluate
 from .presets import Preset, get_preset
 from .stop import Interrupted, NotStarted, init_worker, requested, sigint_blocked
-from .train import configure_torch, train
+from .train import configure_torch, load_checkpoint, train
 
 
 @dataclass
@@ -266,6 +267,45 @@ def _plan(request: Request, jobs: list[Job]) -> tuple[list[Job], list[tuple[Job,
             "nothing was run: pass --force to replace them, or give another --runs folder to keep both"
         )
     return todo, reuse
+
+
+@dataclass
+class Planned:
+    """What :func:`run` would do with one job: ``reuse`` its complete record, ``resume`` it from its
+    checkpoint at step ``at`` of ``total``, or ``run`` it; ``estimate``: its seconds on one thread and
+    what they are from (:class:`~stfbench.records.RunCosts`; None: nothing to go by)."""
+
+    job: Job
+    action: str
+    at: int = 0
+    total: int = 0
+    estimate: float | None = None
+    basis: str = ""
+
+
+def preview(
+    request: Request, progress: Callable[[str, int, int], None] | None = None, costs: RunCosts | None = None
+) -> list[Planned]:
+    """What :func:`run` would do, training nothing (``--dry-run``). The data is prepared first (generated
+    if synthetic and not cached), because a record is keyed by the digest of the data it read; a request
+    :func:`run` would refuse is refused the same way. Estimates come from ``costs`` (default: the complete
+    records under ``request.runs_dir``); a resumed job's counts the steps left."""
+    preset, source, target, jobs = resolve(request)
+    fp = prepare_data(request, preset, source, target, (lambda d, t: progress("data", d, t)) if progress else None)
+    _finish_plan(request, jobs, *fp)
+    total = preset.total_iterations(len(open_source(source, preset).train))
+    todo, reuse = _plan(request, jobs)
+    costs = costs or RunCosts(request.runs_dir)
+    planned = {id(job): Planned(job, "reuse", total, total) for job, _ in reuse}
+    for job in todo:
+        at = 0
+        if job.checkpoint.is_file() and not request.force:
+            state = load_checkpoint(job.checkpoint)
+            at = int(state["iteration"]) if state.get("config_hash") == job.hash else 0
+        seconds, basis = costs.estimate(job.config)
+        estimate = None if seconds is None else seconds * (total - at) / total
+        planned[id(job)] = Planned(job, "resume" if at else "run", at, total, estimate, basis)
+    return [planned[id(job)] for job in jobs]
 
 
 def run(

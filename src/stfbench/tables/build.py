@@ -36,7 +36,7 @@ from typing import Any
 
 from ..errors import StfbenchError
 from ..metrics import ALL
-from ..records import read_record, seed_records, variant_folder
+from ..records import read_record, run_seconds, seed_records, variant_folder
 from ..registry import Registry
 from ..stats import Cell, Difference, Runs, paired_difference, paired_resilience_difference, resilience, weather_drop
 from ..studies import STUDIES, Study
@@ -196,20 +196,6 @@ def environment_notes(runs: list[Runs]) -> list[str]:
         if len(counts) > 1:
             parts.append(f"{key} " + ", ".join(f"{v} ({n} runs)" for v, n in sorted(counts.items())))
     return [f"Records made in different environments: {'; '.join(parts)}."] if parts else []
-
-
-def run_seconds(record: dict[str, Any]) -> float:
-    """What one run cost by its record's own clock: data, training and evaluation seconds. A run resumed
-    from a checkpoint adds the training seconds the checkpoint kept (``train_s_before_resume``); records
-    made before checkpoints kept them timed only the last ``T - r`` iterations after a resume at ``r`` of
-    ``T``, and their training is counted at that rate over all ``T``."""
-    timing, training = record["timing"], record.get("training", {})
-    total, resumed = training.get("iterations"), training.get("resumed_at")
-    if "train_s_before_resume" in timing:
-        train = timing["train_s"] + timing["train_s_before_resume"]
-    else:
-        train = timing["train_s"] * (total / (total - resumed) if resumed and total and total > resumed else 1)
-    return timing.get("data_s", 0.0) + train + timing.get("eval_s", 0.0)
 
 
 def cost_notes(runs: list[Runs]) -> list[str]:
