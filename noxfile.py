@@ -129,11 +129,13 @@ def robustness(session: nox.Session) -> None:
 
 @nox.session(python=False)
 def results(session: nox.Session) -> None:
-    """Every committed cpu table, made again from the committed records (runs nothing): the four formats
-    in results/tables/cpu and each table's block in README.md; the robustness table once its records exist."""
+    """Every committed cpu table and figure, made again from the committed records (runs nothing): the four
+    formats in results/tables/cpu, the figures in results/figures/cpu (all but Figure 5's, which needs the
+    models) and each table's block in README.md; the robustness table once its records exist."""
     robustness = ["robustness"] * (ROOT / "results" / "robustness").is_dir()
     for name in ["compare", "weather", "ablation", "synlidar", *robustness]:
-        run(session, "stfbench", "table", name, "--out", "results/tables/cpu", "--readme", "README.md")
+        run(session, "stfbench", "table", name, "--out", "results/tables/cpu", "--figures", "results/figures/cpu",
+            "--readme", "README.md")  # fmt: skip
 
 
 @nox.session(python=False)

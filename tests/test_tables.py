@@ -353,6 +353,9 @@ def test_the_readme_gets_the_measured_table_between_its_markers_and_nothing_else
     assert held.strip() == render(build("compare", runs), "markdown", reported=False).strip()
     assert "stale table" not in text and "| Ours (lga)" in held and "Reported by the paper" not in held
     assert main(argv) == 0 and path.read_text() == text and "unchanged" in capsys.readouterr().out
+    figures = tmp_path / "figures"
+    assert main(["table", "weather", "--runs", str(runs), "--figures", str(figures)]) == 0  # as `study` draws them
+    assert (figures / "weather_miou.png").read_bytes()[:4] == b"\x89PNG" and "| method" not in capsys.readouterr().out
 
 
 def test_every_study_row_is_a_distinct_run_and_compare_covers_every_method():

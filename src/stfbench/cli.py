@@ -371,6 +371,12 @@ def _table(args: argparse.Namespace) -> int:
         t = build(args.name, Path(args.runs), args.preset, args.protocol, skip_unreadable=args.skip_unreadable)
         written = write_all(args.name, t, Path(args.out)) if args.out else []
         measured, text = render(t, "markdown", reported=False), lambda fmt: render(t, fmt)
+    if args.figures:
+        from . import figures
+
+        out = Path(args.figures)
+        written += ([figures.robustness_heatmap(t, out / "robustness.png")] if args.name == "robustness"
+                    else figures.study_figures({args.name: t}, out))  # fmt: skip
     for path in written:
         print(f"wrote {path}")
     if args.readme:
@@ -378,7 +384,7 @@ def _table(args: argparse.Namespace) -> int:
 
         changed = readme.refresh(Path(args.readme), args.name, measured)
         print(f"{'wrote' if changed else 'unchanged:'} {args.readme} (table {args.name})")
-    if not args.out and not args.readme:
+    if not (args.out or args.readme or args.figures):
         print(text(args.format), end="")
     return 0
 
@@ -624,6 +630,7 @@ def build_parser() -> argparse.ArgumentParser:
     table.add_argument("--protocol", default="semantickitti", choices=("semantickitti", "mmdet3d", "pointdr"))
     table.add_argument("--format", default="markdown", choices=FORMATS, help="printed format (default markdown)")
     table.add_argument("--out", metavar="DIR", help="write NAME.md, .tex, .csv and .json there instead of printing")
+    table.add_argument("--figures", metavar="DIR", help="also draw the table's figures there (as `study` does)")
     table.add_argument("--readme", metavar="FILE", help="also put the measured table (no paper rows) in FILE's block "
                        "for NAME, between its two marker lines (see stfbench.tables.readme)")  # fmt: skip
     table.add_argument("--skip-unreadable", action="store_true", help=skip_help)
