@@ -16,6 +16,7 @@ from stfbench.corruptions import CORRUPTIONS, Corruption
 from stfbench.engine import presets
 from stfbench.errors import StfbenchError
 from stfbench.stats import Cell, paired_seed_difference
+from stfbench.tables import readme
 
 TINY = replace(tiny_preset.TINY, source_val_scans=2)
 
@@ -109,6 +110,11 @@ def test_robustness_evaluates_the_saved_models_and_writes_the_table_and_heat_map
     assert "6 evaluated before, 0 to evaluate" in capsys.readouterr().out
     assert main(["table", "robustness", "--preset", "tiny", "--format", "csv"]) == 0
     assert "robustness,summary,Dropout,dropout,mce" in capsys.readouterr().out
+    doc = root / "README.md"  # the README's copy is the table's Markdown, between its markers
+    doc.write_text(f"prose\n{readme.begin('robustness')}\n{readme.end('robustness')}\nmore\n")
+    assert main(["table", "robustness", "--preset", "tiny", "--readme", str(doc)]) == 0
+    held = readme.block(doc.read_text(), "robustness")
+    assert held.strip() == (root / "results/tables/tiny/robustness.md").read_text().strip()
 
 
 def test_an_unchanged_tree_has_an_mrr_of_100_and_another_tree_never_reuses_its_records(study, monkeypatch, capsys):
