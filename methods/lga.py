@@ -29,12 +29,19 @@ Paper (Algorithm 1, eqs 1-7), with the decisions where it is silent:
   (GA-PointDrop's released hyper-parameters; epsilon decay sized to the preset, ``eps_decay``).
   Reward ``L_drop - L_sj - lambda gt_ratio`` with ``gt_ratio`` the region's share of thing points
   (``gt_ratio=released``: every label but car, ignore included, the released code's bug).
-* Loss (eqs 4-7): ``L_before + alpha L_after + eta L_ent``; class weights ``w_c = (n_c + 1)^-1/2`` of the
-  batch, normalised to mean 1 over the classes present; ``L_after`` weights each point of the dropped
-  branch by ``(1 + kappa s_i)``; both are divided by the branch's N supervised points, as eqs 4-5 write
-  them (so kappa scales ``L_after``, it does not only move weight between points); ``L_ent`` is the
-  mean softmax entropy of both branches. Defaults alpha 1, eta 0.1, kappa 1
-  (the paper gives no values, only alpha >= 1, eta >= 0).
+* Loss (eqs 4-7): ``L_before + alpha L_after + eta L_ent``; class weights ``w_c = (n_c + 1)^-1/2`` of
+  each branch's supervised labels (the paper names ``w_c`` and gives no formula), normalised to mean 1
+  over the branch's N supervised points, so that eq 4 is the recipe's weighted base loss exactly and
+  lga trains at the same loss scale as every other method (normalised to mean 1 over the classes
+  instead, the frequent classes' small weights made eq 4 about 0.11-0.17 of it on the cpu preset's
+  scans: a 6-9 times smaller step for lga's cross-entropy); ``L_after`` weights each point of the dropped
+  branch by ``(1 + kappa s_i)`` and is divided by the same N, as eq 5 writes it (so kappa scales
+  ``L_after``, it does not only move weight between points); ``L_ent`` is the mean softmax entropy of
+  both branches. The recipe's Lovász term (:class:`stfbench.methods.Step`) joins ``L_before`` and
+  ``L_after`` alike, with and without the drop, so every Table III row carries the same Lovász weight.
+  Under the papers' plain cross-entropy (the ``plain_ce`` study) lga keeps its eq. 4 class weights: they
+  are part of the method. Defaults alpha 1, eta 0.1, kappa 1 (the paper gives no values, only
+  alpha >= 1, eta >= 0).
 * Components (``--set circular=... local=... drop=...``), the seven rows of the paper's Table III:
   with ``drop=false`` there is no DQN and no region drop; the second term is the
   ``(1 + kappa s_i)``-weighted loss of the SJ branch itself, so C and L still act through ``s_i``.
@@ -66,7 +73,7 @@ from stfbench import augment as A
 from stfbench import pointdrop as P
 from stfbench.config import param
 from stfbench.geometry import group_means, voxel_groups
-from stfbench.methods import METHODS, Method, class_weights, cross_entropy
+from stfbench.methods import METHODS, Method, cross_entropy
 from stfbench.neighbours import local_statistics, neighbourhoods
 
 
@@ -148,11 +155,13 @@ def geometry(scan, params: Params) -> Cues:
     return Cues(inverse, v, nbr, mu.astype(np.float32), d, s)
 
 
-def weighted_ce(out, labels, weights, point_weight=None):
-    """Eqs 4-5: ``(1 / N) sum_i w_{y_i} (1 + kappa s_i) CE_i`` over the N supervised points (``point_weight``
-    is ``1 + kappa s_i``; None for eq 4). Normalised by N as the paper writes it, not by the weights'
-    sum, so kappa scales ``L_after``: with every ``s_i`` = 1 it is ``(1 + kappa)`` times eq 4."""
-    return cross_entropy(out, labels, weights, point_weight, mean="points")
+def weighted_ce(out, labels, point_weight=None):
+    """Eqs 4-5: ``(1 / N) sum_i (1 + kappa s_i) w_{y_i} CE_i`` over the branch's N supervised points
+    (``point_weight`` is ``1 + kappa s_i``; None for eq 4), with ``w_c = (n_c + 1)^-1/2`` of the branch's
+    supervised labels normalised to mean 1 over those points (``cross_entropy(..., "batch",
+    mean="points")``). So eq 4 is exactly the recipe's weighted base loss (torch's weighted mean), and
+    kappa scales ``L_after``: with every ``s_i`` = 1 it is ``(1 + kappa)`` times eq 4."""
+    return cross_entropy(out, labels, "batch", point_weight, mean="points")
 
 
 def mean_entropy(out):
@@ -217,13 +226,11 @@ class LGA(Method):
         p = self.params
         out = step.forward()
         labels = step.labels()
-        weights = class_weights(labels)
-        l_before = weighted_ce(out, labels, weights)
+        l_before = weighted_ce(out, labels) + step.lovasz_term(out, labels)  # the recipe's term, if any (Step)
         if not p.drop:  # the adapter only reweights the SJ branch by vulnerability
             s = torch.from_numpy(np.concatenate([geometry(sc, p).s for sc in step.scans]))
-            l_after = weighted_ce(out, labels, weights, 1.0 + p.kappa * s.to(step.device))
-            return {"before": l_before + step.lovasz_term(out, labels), "after": p.alpha * l_after,
-                    "entropy": p.eta * mean_entropy(out)}  # fmt: skip
+            l_after = weighted_ce(out, labels, 1.0 + p.kappa * s.to(step.device)) + step.lovasz_term(out, labels)
+            return {"before": l_before, "after": p.alpha * l_after, "entropy": p.eta * mean_entropy(out)}
 
         def choose(b, scan, ent, loss):
             cues = geometry(scan, p)
@@ -242,7 +249,7 @@ class LGA(Method):
 
         branch = P.drop_branch(self, step, out, labels, choose)
         s = torch.from_numpy(np.concatenate([s_kept for _, s_kept in branch.picks])).to(step.device)
-        l_after = weighted_ce(branch.out, branch.labels, weights, 1.0 + p.kappa * s)
+        l_after = weighted_ce(branch.out, branch.labels, 1.0 + p.kappa * s)
         l_ent = 0.5 * (mean_entropy(out) + mean_entropy(branch.out))
         self._transitions, td = [], []
         for b, (picks, _) in enumerate(branch.picks):  # one transition per drop; a scan's drops share its reward
@@ -257,9 +264,9 @@ class LGA(Method):
                 # reaches the adapter on a GPU, and is the identity on the CPU
                 td.append(F.smooth_l1_loss(self.dqn.q(state.cpu()[None])[0, ratio], target))  # trains the adapter
                 self._transitions.append((state.detach().cpu().numpy(), ratio, reward, nxt.cpu().numpy()))
-        l_after = l_after + step.lovasz_term(branch.out, branch.labels)  # the recipe's term, if any (Step)
-        return {"before": l_before + step.lovasz_term(out, labels), "after": p.alpha * l_after,
-                "entropy": p.eta * l_ent, "adapter": torch.stack(td).mean()}  # fmt: skip
+        l_after = l_after + step.lovasz_term(branch.out, branch.labels)
+        return {"before": l_before, "after": p.alpha * l_after, "entropy": p.eta * l_ent,
+                "adapter": torch.stack(td).mean()}  # fmt: skip
 
     def after_step(self, step, losses):
         if self.dqn is not None:

@@ -414,20 +414,45 @@ def test_kappa_scales_l_after_as_eq_5_writes_it():
     from stfbench_methods.lga import weighted_ce
 
     from stfbench.backbones import Output
-    from stfbench.methods import class_weights
+    from stfbench.methods import Step, class_weights
 
     g = torch.Generator().manual_seed(0)
     logits = torch.randn(500, 19, generator=g)
     labels = torch.randint(0, 19, (500,), generator=g)
     out = Output(logits, None, torch.ones(500, dtype=torch.bool), torch.tensor([0, 500]))
-    w = class_weights(labels)
-    eq4 = weighted_ce(out, labels, w)
+    eq4 = weighted_ce(out, labels)
     for kappa in (0.0, 1.0, 5.0):
-        assert float(weighted_ce(out, labels, w, torch.full((500,), 1.0 + kappa))) == pytest.approx(
+        assert float(weighted_ce(out, labels, torch.full((500,), 1.0 + kappa))) == pytest.approx(
             (1 + kappa) * float(eq4)
         )
-    by_hand = (w[labels] * torch.nn.functional.cross_entropy(logits, labels, reduction="none")).mean()
+    w = class_weights(labels)[labels]
+    w = w / w.mean()  # w_c normalised to mean 1 over the N points
+    by_hand = (w * torch.nn.functional.cross_entropy(logits, labels, reduction="none")).mean()
     assert float(eq4) == pytest.approx(float(by_hand))  # (1/N) sum_i w_{y_i} CE_i
+    recipe = Step(None, [], 0, 1, np.random.default_rng(0), torch.device("cpu"), [], "inverse_sqrt")
+    assert float(eq4) == pytest.approx(float(recipe.cross_entropy(out, labels)))  # the base loss, same scale
+
+
+def test_lga_carries_the_recipes_lovasz_weight_with_and_without_the_drop():
+    """Every Table III row has the recipe's Lovász term on ``L_before`` and on ``L_after`` (so Drop ✓ and
+    Drop ✗ differ by the drop, not by the weight of the recipe's main term)."""
+    import torch
+
+    from stfbench.backbones import build_backbone
+    from stfbench.methods import Step
+
+    rng = np.random.default_rng(0)
+    scans = [identified_scan(rng, 3000, 0), identified_scan(rng, 3000, 3000)]
+    backbone = build_backbone("rangeunet", width=256, channels=4)
+    for drop in ("false", "true"):
+        terms = {}
+        for lovasz in (0.0, 1.0):  # the same step twice (same weights, draws and method state) but the term
+            torch.manual_seed(0)
+            step = Step(backbone, scans, 0, 10, np.random.default_rng(1), torch.device("cpu"), scans,
+                        "inverse_sqrt", lovasz=lovasz)  # fmt: skip
+            terms[lovasz] = build("lga", drop=drop, kappa="0").training_step(step)
+        for term in ("before", "after"):
+            assert float(terms[1.0][term]) > float(terms[0.0][term]) + 1e-3, (drop, term)
 
 
 def test_batch_class_weights_are_the_batchs_and_another_word_is_refused():

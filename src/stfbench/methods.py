@@ -178,10 +178,13 @@ def cross_entropy(
     loss every method's terms are built from.
 
     ``weight`` are class weights (``"batch"``: :func:`class_weights` of the supervised labels),
-    ``point_weight`` multiplies each point's loss. ``mean="weights"``
-    (torch's convention): ``sum_i w_i CE_i / sum_i w_i`` with ``w_i`` the product of the two (so the weights
-    only move emphasis between points). ``mean="points"``: ``(1 / N) sum_i w_i CE_i`` over the N supervised
-    points, as the reproduced paper's eqs 4-5 write it (so scaling the weights scales the loss).
+    ``point_weight`` multiplies each point's loss. ``mean="weights"`` (torch's convention):
+    ``sum_i w_i CE_i / sum_i w_i`` with ``w_i`` the product of the two (so the weights only move emphasis
+    between points). ``mean="points"``: ``sum_i c_i p_i CE_i / sum_i c_i`` with ``c_i`` the class weight
+    and ``p_i`` the point weight of point ``i``: the class weights normalised to mean 1 over the N
+    supervised points, then ``(1 / N) sum_i p_i [c_i CE_i]`` as the reproduced paper's eqs 4-5 write it.
+    With no point weights it is torch's weighted mean (the recipe's base loss, whatever the class
+    weights' scale); point weights scale the loss (``p_i = 1 + kappa`` everywhere: ``1 + kappa`` times).
     """
     mask = out.train_mask & (labels != IGNORE)
     if not mask.any():
@@ -192,8 +195,8 @@ def cross_entropy(
         weight = class_weights(labels[mask])
     if mean == "points":
         ce = F.cross_entropy(out.logits[mask], labels[mask], reduction="none")
-        w = (1.0 if weight is None else weight[labels[mask]]) * (1.0 if point_weight is None else point_weight[mask])
-        return (w * ce).sum() / mask.sum()
+        c = torch.ones_like(ce) if weight is None else weight[labels[mask]]
+        return (c * (1.0 if point_weight is None else point_weight[mask]) * ce).sum() / c.sum()
     loss = F.cross_entropy(out.logits[mask], labels[mask], weight=weight, reduction="none")
     if point_weight is None:
         if weight is None:
