@@ -227,9 +227,11 @@ def test_a_dry_run_says_what_would_be_reused_resumed_and_run_with_estimates_and_
     planned = preview(request(tmp_path, preset="tiny", seeds=[0, 1, 2]))
     assert [(p.job.config["seed"], p.action, p.at, p.total) for p in planned] == [
         (0, "reuse", 6, 6), (1, "resume", 3, 6), (2, "run", 0, 6)]  # fmt: skip
-    seconds = run_seconds(json.loads(planned[0].job.record.read_text()))
-    assert planned[2].estimate == seconds and planned[2].basis == "median of 1 record of this variant"
-    assert planned[1].estimate == pytest.approx(seconds / 2)  # half the steps are left
+    timing = json.loads(planned[0].job.record.read_text())["timing"]
+    assert planned[2].estimate == pytest.approx(timing["data_s"] + timing["train_s"] + timing["eval_s"])
+    assert planned[2].basis == "median of 1 record of this variant"
+    resumed = timing["data_s"] + timing["train_s"] / 2 + timing["eval_s"]  # half the steps left, all the evaluation
+    assert planned[1].estimate == pytest.approx(resumed)
     argv = ["run", "--method", "source_only", "--seeds", "0", "1", "2", "--preset", "tiny", "--runs",
             str(tmp_path / "runs"), "--checkpoints", str(tmp_path / "ck"), "--dry-run"]  # fmt: skip
     assert main(argv) == 0
@@ -237,6 +239,10 @@ def test_a_dry_run_says_what_would_be_reused_resumed_and_run_with_estimates_and_
     assert "reuse  source_only seed 0: complete" in out and "resume source_only seed 1 at step 3 of 6: about" in out
     assert "3 runs: 1 complete, 2 to run (1 resumed from a checkpoint); nothing was run." in out
     assert {p: p.stat().st_mtime_ns for p in tmp_path.rglob("*") if p.is_file()} == files  # nothing written
+    (tmp_path / "ck" / f"{planned[1].job.hash}.pt").write_bytes(b"not a checkpoint")
+    assert main(argv) == 1  # the run would stop at that checkpoint: the dry run says so, and fails
+    out = capsys.readouterr().out
+    assert "fail   source_only seed 1:" in out and "not a readable stfbench checkpoint" in out and "1 would fail" in out
 
 
 def test_run_costs_estimate_from_the_variant_then_the_method_and_never_across_schedules(tmp_path):

@@ -29,6 +29,17 @@ def test_committed_tables_regenerate_from_the_committed_records(regenerated, nam
         assert (TABLES_DIR / f"{name}.{ext}").read_text() == render(regenerated[name], fmt), f"{name}.{ext}"
 
 
+def test_the_readme_shows_the_committed_robustness_table_once_its_records_are_committed():
+    held = readme.block((REPO / "README.md").read_text(), "robustness")
+    if not (REPO / "results" / "robustness").is_dir():
+        assert held.strip() == ""  # nothing measured, nothing shown
+        return
+    from stfbench.tables import robustness
+
+    measured = robustness.markdown(robustness.build(REPO / "results" / "robustness", "cpu", runs_dir=RUNS))
+    assert held.strip() == measured.strip(), "README's robustness table is stale: run `nox -s results`"
+
+
 @pytest.mark.parametrize("name", list(TABLES))
 def test_the_readme_shows_each_committed_table_as_measured(regenerated, name):
     held = readme.block((REPO / "README.md").read_text(), name)

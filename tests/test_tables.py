@@ -326,12 +326,12 @@ def test_the_cost_of_a_tables_runs_is_stated_under_it_resumed_runs_at_their_own_
         rec["timing"] = {"data_s": 1.0, "train_s": train_s, "eval_s": 29.0}
         rec["training"] = {"iterations": 1000, "resumed_at": resumed_at}
         write(runs, rec)
+    write(runs, record("source_only", 3, [cm(20, 10)]))  # a record that says nothing of its time
     (table,) = build("compare", runs, reps=10)
     # 630 s, 30 + 60 * 1000 / 100 = 630 s, 930 s: 2190 s in all, median 10.5 min, longest 15.5 min
-    assert (
-        "Cost by the records' clocks: 3 runs, 0.6 h in all (one thread each; median 10.5 min a run, longest "
-        "15.5); 1 resumed from a checkpoint that kept no time, counted at their own rate over the whole schedule."
-    ) in table.notes
+    assert ("Cost by the records' clocks: 3 runs, 0.6 h in all (one CPU thread each; median 10.5 min a run, "
+            "longest 15.5); 1 resumed from a checkpoint that kept no time, counted at their own rate over the whole "
+            "schedule; 1 whose records cannot say are left out.") in table.notes  # fmt: skip
 
 
 def test_table_cli_errors_name_the_folder(tmp_path, capsys):
@@ -358,6 +358,17 @@ def test_the_readme_gets_the_measured_table_between_its_markers_and_nothing_else
     assert (figures / "weather_miou.png").read_bytes()[:4] == b"\x89PNG" and "| method" not in capsys.readouterr().out
 
 
+def test_a_readme_block_is_found_only_on_its_own_lines_and_keeps_the_files_line_endings():
+    b, e = readme.begin("weather"), readme.end("weather")
+    crlf = f"a\r\n{b}\r\nold\r\n{e}  \r\nz\r\n"
+    assert readme.replace(crlf, "weather", "| t |\n| 1 |\n") == f"a\r\n{b}\r\n\r\n| t |\r\n| 1 |\r\n\r\n{e}  \r\nz\r\n"
+    with pytest.raises(StfbenchError, match="found 0 and 1"):  # a marker quoted inside prose is not a marker
+        readme.block(f"see {b} here\n{e}\n", "weather")
+    with pytest.raises(StfbenchError, match="the end line comes first"):
+        readme.block(f"{e}\n{b}\n", "weather")
+    assert readme.block(f"{b}\n{e}\n", "weather") == ""  # an empty block is a block
+
+
 def test_every_study_row_is_a_distinct_run_and_compare_covers_every_method():
     for study in STUDIES.values():
         variants = [variant_name(get_method(r.method), method_params(r.method, dict(r.sets))) for r in study.rows]
@@ -368,7 +379,7 @@ def test_every_study_row_is_a_distinct_run_and_compare_covers_every_method():
     assert set(TABLES) == {"compare", "weather", "ablation", "synlidar"}
 
 
-def test_the_noxfile_method_session_runs_the_named_method_and_asks_stfbench_for_the_list(monkeypatch):
+def test_the_noxfile_method_session_runs_the_named_method_and_asks_stfbench_for_the_list(monkeypatch, tmp_path):
     """The noxfile never lists methods itself: ``nox -s method -- NAME`` passes NAME to ``stfbench run``
     (whose registry checks it) and ``nox -s method`` alone prints ``stfbench methods``."""
     import runpy
@@ -401,6 +412,15 @@ def test_the_noxfile_method_session_runs_the_named_method_and_asks_stfbench_for_
     calls.clear()
     scope["robustness"](Session(["--preset", "quick"]))  # issue #16's session: evaluation and table, no training
     assert calls == [("stfbench", "robustness", "--preset", "quick")]
+    table = ("--out", "results/tables/cpu", "--figures", "results/figures/cpu", "--readme", "README.md")
+    for robustness in (False, True):  # `nox -s results`: every committed table, robustness once it has records
+        calls.clear()
+        root = tmp_path / str(robustness)
+        (root / "results" / ("robustness" if robustness else "runs")).mkdir(parents=True)
+        monkeypatch.setitem(scope["results"].__globals__, "ROOT", root)
+        scope["results"](Session([]))
+        names = ["compare", "weather", "ablation", "synlidar"] + ["robustness"] * robustness
+        assert calls == [("stfbench", "table", name, *table) for name in names]
 
 
 def test_regress_reproduces_exactly_and_names_the_method_and_metric_that_moved(tmp_path, monkeypatch):

@@ -170,7 +170,7 @@ def _run(args: argparse.Namespace) -> int:
     if args.dry_run:
         from .engine.run import preview
 
-        return _dry_run(preview(request, _Bars()), args.jobs)
+        return _dry_run([preview(request, _Bars())], args.jobs)
     main_rank = os.environ.get("RANK", "0") == "0"  # under torchrun only rank 0 reports (and writes)
 
     def report(job, record, err, reused):
@@ -219,9 +219,9 @@ def _study(args: argparse.Namespace) -> int:
         from .records import RunCosts
 
         costs = RunCosts(Path(args.runs))  # read once for every study
-        return _dry_run([planned for study in studies for request in requests(
-            study, args.preset, args.seeds, runs_dir=Path(args.runs), jobs=args.jobs, force=args.force)
-            for planned in preview(request, _Bars(), costs)], args.jobs)  # fmt: skip
+        options = {"runs_dir": Path(args.runs), "jobs": args.jobs, "force": args.force}
+        groups = [preview(r, _Bars(), costs) for s in studies for r in requests(s, args.preset, args.seeds, **options)]
+        return _dry_run(groups, args.jobs)
     failed = False
     for study in studies:
         print(f"study {study.name}: {study.title}")
@@ -243,11 +243,14 @@ def _study(args: argparse.Namespace) -> int:
     return 1 if failed else 0
 
 
-def _dry_run(planned: list, jobs: int) -> int:
-    """``--dry-run``: one line per run (reuse, resume or run, with its estimate), then the totals."""
+def _dry_run(groups: list[list], jobs: int) -> int:
+    """``--dry-run``: one line per run (reuse, resume, run or fail, with its estimate), then the totals. Each
+    group is one request, run after the one before with its own ``jobs`` workers, so its wall time is at
+    least its longest run and at least its sum over ``jobs``."""
     seen: dict = {}
-    for p in planned:  # two studies can share a run (Table I's rows in the ablations)
-        seen.setdefault(p.job.record, p)
+    for group in groups:
+        for p in group:  # two studies can share a run (Table I's rows in the ablations): the first runs it
+            seen.setdefault(p.job.record, p)
     for p in seen.values():
         c = p.job.config
         where = f" at step {p.at} of {p.total}" if p.action == "resume" else ""
@@ -258,16 +261,22 @@ def _dry_run(planned: list, jobs: int) -> int:
         else:
             cost = f"about {p.estimate / 60:.0f} min ({p.basis})"
         print(f"{p.action:<7}{c['variant']} seed {c['seed']}{where}: {cost}  [{p.job.record}]")
-    todo = [p for p in seen.values() if p.action != "reuse"]
-    known = [p.estimate for p in todo if p.estimate is not None]
-    hours = sum(known) / 3600
-    print(f"\n{len(seen)} runs: {len(seen) - len(todo)} complete, {len(todo)} to run "
-          f"({sum(p.action == 'resume' for p in todo)} resumed from a checkpoint); nothing was run.")  # fmt: skip
-    if todo:
+    todo = [p for p in seen.values() if p.action in ("run", "resume")]
+    failing = [p for p in seen.values() if p.action == "fail"]
+    known = [p for p in todo if p.estimate is not None]
+    print(f"\n{len(seen)} runs: {len(seen) - len(todo) - len(failing)} complete, {len(todo)} to run "
+          f"({sum(p.action == 'resume' for p in todo)} resumed from a checkpoint)"
+          + (f", {len(failing)} would fail" if failing else "") + "; nothing was run.")  # fmt: skip
+    if known:
+        hours = sum(p.estimate for p in known) / 3600
+        wall, counted = 0.0, {id(p) for p in known}
+        for group in groups:
+            mine = [p.estimate for p in group if id(p) in counted and seen[p.job.record] is p]
+            wall += max(sum(mine) / jobs, max(mine)) if mine else 0.0
         unknown = f", not counting {len(todo) - len(known)} without an estimate" if len(known) < len(todo) else ""
-        print(f"About {hours:.1f} h of one thread{unknown}, at the pace of the records the estimates are from: "
-              f"with --jobs {jobs}, about {hours / jobs:.1f} h.")  # fmt: skip
-    return 0
+        print(f"About {hours:.1f} h of runs{unknown}, at the pace of the records the estimates are from: "
+              f"with --jobs {jobs}, about {wall / 3600:.1f} h.")  # fmt: skip
+    return 1 if failing else 0
 
 
 def _report(job, record, err, reused) -> None:
@@ -476,8 +485,8 @@ def _presets(args: argparse.Namespace) -> int:
     return 0
 
 
-DRY_RUN = ("run nothing: list each run as complete, to resume or to run, with its time estimated from the "
-           "complete records of the same variant and schedule, and the total")  # fmt: skip
+DRY_RUN = ("run nothing (only the data is prepared): list each run as complete, to resume or to run, with its "
+           "time estimated from the complete records of the same variant and schedule, and the total")  # fmt: skip
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -201,47 +201,66 @@ def step_statistics(stats: dict[str, list[float]]) -> dict[str, dict[str, Any]]:
     return out
 
 
-def run_seconds(record: dict[str, Any]) -> float:
-    """What one run cost by its record's own clock: data, training and evaluation seconds. A run resumed
-    from a checkpoint adds the training seconds the checkpoint kept (``train_s_before_resume``); records
-    made before checkpoints kept them timed only the last ``T - r`` iterations after a resume at ``r`` of
-    ``T``, and their training is counted at that rate over all ``T``."""
-    timing, training = record["timing"], record.get("training", {})
+def run_parts(record: dict[str, Any]) -> tuple[float, float] | None:
+    """What one run cost by its record's own clock: its fixed seconds (data and evaluation) and its
+    training seconds over the whole schedule; None where the record cannot say. A run resumed from a
+    checkpoint adds the training seconds the checkpoint kept (``train_s_before_resume``); records made
+    before checkpoints kept them timed only the last ``T - r`` iterations after a resume at ``r`` of
+    ``T``, and their training is counted at that rate over all ``T`` (unknown if ``r = T``)."""
+    timing, training = record.get("timing"), record.get("training") or {}
+    if not isinstance(timing, dict) or not isinstance(timing.get("train_s"), int | float):
+        return None
+    fixed = float(timing.get("data_s", 0.0)) + float(timing.get("eval_s", 0.0))
     total, resumed = training.get("iterations"), training.get("resumed_at")
     if "train_s_before_resume" in timing:
-        train = timing["train_s"] + timing["train_s_before_resume"]
-    else:
-        train = timing["train_s"] * (total / (total - resumed) if resumed and total and total > resumed else 1)
-    return timing.get("data_s", 0.0) + train + timing.get("eval_s", 0.0)
+        return fixed, timing["train_s"] + timing["train_s_before_resume"]
+    if not resumed:
+        return fixed, float(timing["train_s"])
+    if not total or resumed >= total:
+        return None
+    return fixed, timing["train_s"] * total / (total - resumed)
+
+
+def run_seconds(record: dict[str, Any]) -> float | None:
+    """The whole of :func:`run_parts` (None where the record cannot say)."""
+    parts = run_parts(record)
+    return None if parts is None else sum(parts)
 
 
 class RunCosts:
-    """Seconds per run (:func:`run_seconds`) of the complete records under a folder, by variant and by
-    method, each for one schedule: what ``--dry-run`` estimates a run from."""
+    """The cost (:func:`run_parts`) of the complete records under a folder, by variant and by method, each
+    for one schedule, device and thread count: what ``--dry-run`` estimates a run from."""
 
     def __init__(self, runs_dir: Path) -> None:
-        self.by_variant: dict[tuple[str, str], list[float]] = {}
-        self.by_method: dict[tuple[str, str], list[float]] = {}
+        self.by_variant: dict[tuple, list[tuple[float, float]]] = {}
+        self.by_method: dict[tuple, list[tuple[float, float]]] = {}
         for path in sorted(Path(runs_dir).rglob("seed*.json")):
             record = load_record(path)
-            if record is None or "timing" not in record:
+            parts = None if record is None else run_parts(record)
+            if parts is None:
                 continue
-            config, seconds = record["config"], run_seconds(record)
-            schedule = json.dumps(config["schedule"], sort_keys=True)
-            self.by_variant.setdefault((config["variant"], schedule), []).append(seconds)
-            self.by_method.setdefault((config["method"], schedule), []).append(seconds)
+            config = record["config"]
+            key = self._key(config)
+            self.by_variant.setdefault((config["variant"], *key), []).append(parts)
+            self.by_method.setdefault((config["method"], *key), []).append(parts)
 
-    def estimate(self, config: dict[str, Any]) -> tuple[float | None, str]:
-        """The median seconds of the records of ``config``'s variant with its schedule (any source and
-        target), else of its method's variants, and what the estimate is from."""
-        schedule = json.dumps(config["schedule"], sort_keys=True)
+    @staticmethod
+    def _key(config: dict[str, Any]) -> tuple:
+        return json.dumps(config["schedule"], sort_keys=True), config.get("device"), config.get("threads")
+
+    def estimate(self, config: dict[str, Any], share: float = 1.0) -> tuple[float | None, str]:
+        """The seconds of a run of ``config`` with ``share`` of its training left: the medians of the fixed
+        and the training seconds of the records of its variant (any source and target), else of its
+        method's variants, and what the estimate is from."""
+        key = self._key(config)
         for table, name, what in ((self.by_variant, config["variant"], "this variant"),
                                   (self.by_method, config["method"], f"{config['method']}'s variants")):  # fmt: skip
-            seconds = table.get((name, schedule))
-            if seconds:
-                plural = "s" * (len(seconds) > 1)
-                return statistics.median(seconds), f"median of {len(seconds)} record{plural} of {what}"
-        return None, "no estimate: no complete record of this method and schedule yet"
+            parts = table.get((name, *key))
+            if parts:
+                fixed, train = (statistics.median(p[k] for p in parts) for k in (0, 1))
+                plural = "s" * (len(parts) > 1)
+                return fixed + share * train, f"median of {len(parts)} record{plural} of {what}"
+        return None, "no estimate: no complete record of this method, schedule, device and threads yet"
 
 
 def metrics(confusion: WeatherConfusion) -> dict[str, Any]:

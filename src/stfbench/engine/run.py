@@ -272,8 +272,9 @@ def _plan(request: Request, jobs: list[Job]) -> tuple[list[Job], list[tuple[Job,
 @dataclass
 class Planned:
     """What :func:`run` would do with one job: ``reuse`` its complete record, ``resume`` it from its
-    checkpoint at step ``at`` of ``total``, or ``run`` it; ``estimate``: its seconds on one thread and
-    what they are from (:class:`~stfbench.records.RunCosts`; None: nothing to go by)."""
+    checkpoint at step ``at`` of ``total``, ``run`` it, or ``fail`` (its checkpoint cannot be read: the
+    run would stop there); ``estimate``: its seconds and what they are from, or why it would fail
+    (:class:`~stfbench.records.RunCosts`; None: nothing to go by)."""
 
     job: Job
     action: str
@@ -287,9 +288,10 @@ def preview(
     request: Request, progress: Callable[[str, int, int], None] | None = None, costs: RunCosts | None = None
 ) -> list[Planned]:
     """What :func:`run` would do, training nothing (``--dry-run``). The data is prepared first (generated
-    if synthetic and not cached), because a record is keyed by the digest of the data it read; a request
-    :func:`run` would refuse is refused the same way. Estimates come from ``costs`` (default: the complete
-    records under ``request.runs_dir``); a resumed job's counts the steps left."""
+    if synthetic and not cached, its digests cached), because a record is keyed by the digest of the data
+    it read; nothing else is written, and a request :func:`run` would refuse is refused the same way.
+    Estimates come from ``costs`` (default: the complete records under ``request.runs_dir``); a resumed
+    job's counts the training steps left and the whole evaluation."""
     preset, source, target, jobs = resolve(request)
     fp = prepare_data(request, preset, source, target, (lambda d, t: progress("data", d, t)) if progress else None)
     _finish_plan(request, jobs, *fp)
@@ -300,10 +302,13 @@ def preview(
     for job in todo:
         at = 0
         if job.checkpoint.is_file() and not request.force:
-            state = load_checkpoint(job.checkpoint)
+            try:
+                state = load_checkpoint(job.checkpoint)
+            except StfbenchError as err:
+                planned[id(job)] = Planned(job, "fail", basis=str(err))
+                continue
             at = int(state["iteration"]) if state.get("config_hash") == job.hash else 0
-        seconds, basis = costs.estimate(job.config)
-        estimate = None if seconds is None else seconds * (total - at) / total
+        estimate, basis = costs.estimate(job.config, (total - at) / total)
         planned[id(job)] = Planned(job, "resume" if at else "run", at, total, estimate, basis)
     return [planned[id(job)] for job in jobs]
 

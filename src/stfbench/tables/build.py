@@ -199,18 +199,22 @@ def environment_notes(runs: list[Runs]) -> list[str]:
 
 
 def cost_notes(runs: list[Runs]) -> list[str]:
-    """One sentence: how long the table's runs took in all, by their records' clocks (one thread each)."""
-    records = [record for r in runs for record in r.records.values() if "timing" in record]
-    if not records:
+    """One sentence: how long the table's runs took in all, by their records' clocks."""
+    records = [record for r in runs for record in r.records.values()]
+    seconds = [s for s in map(run_seconds, records) if s is not None]
+    if not seconds:
         return []
-    seconds = [run_seconds(record) for record in records]
-    guessed = [r for r in records if r.get("training", {}).get("resumed_at") and "train_s_before_resume" not in
-               r["timing"]]  # fmt: skip
-    text = (f"Cost by the records' clocks: {len(records)} runs, {sum(seconds) / 3600:.1f} h in all (one thread each; "
-            f"median {median(seconds) / 60:.1f} min a run, longest {max(seconds) / 60:.1f})")  # fmt: skip
+    one = all(r["config"].get("threads", 1) == 1 and r["config"].get("device", "cpu") == "cpu" for r in records)
+    each = "one CPU thread each; " if one else ""
+    text = (f"Cost by the records' clocks: {len(seconds)} runs, {sum(seconds) / 3600:.1f} h in all ({each}median "
+            f"{median(seconds) / 60:.1f} min a run, longest {max(seconds) / 60:.1f})")  # fmt: skip
+    guessed = [r for r in records if (r.get("training") or {}).get("resumed_at") and run_seconds(r) is not None
+               and "train_s_before_resume" not in r["timing"]]  # fmt: skip
     if guessed:
         text += (f"; {len(guessed)} resumed from a checkpoint that kept no time, counted at their own rate over the "
                  "whole schedule")  # fmt: skip
+    if len(seconds) < len(records):
+        text += f"; {len(records) - len(seconds)} whose records cannot say are left out"
     return [text + "."]
 
 
