@@ -451,6 +451,38 @@ def test_runs_finishing_together_keep_each_others_cached_digests(tmp_path, monke
         assert set(later.entries) == {str(f.resolve()) for f in files}
 
 
+def test_two_processes_wanting_the_same_synthetic_tree_make_it_once(tmp_path, monkeypatch):
+    """The second (a torchrun rank, a command started beside) waits for the first, then finds it made."""
+    import threading
+
+    from stfbench.engine.data import synthetic_tree
+
+    monkeypatch.setenv("STFBENCH_CACHE", str(tmp_path / "cache"))
+    started, release, made = threading.Event(), threading.Event(), []
+
+    class Slow:
+        format = "slow"
+
+        @classmethod
+        def write_synthetic(cls, out, counts, progress=None):
+            made.append(out)
+            out.mkdir(parents=True)
+            started.set()
+            assert release.wait(30)
+
+    got = []
+    first = threading.Thread(target=lambda: got.append(synthetic_tree(Slow, {"val": 2})))
+    first.start()
+    assert started.wait(30)
+    second = threading.Thread(target=lambda: got.append(synthetic_tree(Slow, {"val": 2})))
+    second.start()
+    second.join(0.5)
+    assert second.is_alive()  # waiting on the first's lock, not writing the same tree over it
+    release.set()
+    first.join(30), second.join(30)
+    assert len(made) == 1 and len(got) == 2 and got[0] == got[1]
+
+
 def test_stale_temporaries_of_a_record_are_removed_and_files_follow_the_umask(tmp_path, tiny):
     from stfbench.records import config_hash, record_path
 

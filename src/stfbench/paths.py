@@ -9,8 +9,11 @@ source, or numba's user cache under the same cache home). On a read-only install
 
 from __future__ import annotations
 
+import fcntl
 import os
 import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 
@@ -43,6 +46,18 @@ def cache_root() -> Path:
     """The stfbench cache: ``$STFBENCH_CACHE`` if set, else ``cache_home() / "stfbench"``."""
     given = os.environ.get("STFBENCH_CACHE")
     return Path(given) if given else cache_home() / "stfbench"
+
+
+@contextmanager
+def cache_lock(name: str) -> Iterator[None]:
+    """Hold ``<cache>/.<name>.lock`` exclusively, waiting for a process that holds it: processes that make
+    the same cached thing at once (the ranks of ``torchrun``, two commands started together) make it one
+    after the other, and the later one finds it made. ``flock`` locks vanish with their process."""
+    root = cache_root()
+    root.mkdir(parents=True, exist_ok=True)
+    with open(root / f".{name}.lock", "a") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        yield  # released when the file closes
 
 
 def numba_cache_dir(package: Path) -> str | None:

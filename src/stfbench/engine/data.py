@@ -23,7 +23,7 @@ import numpy as np
 
 from ..datasets import DATASETS, LidarDataset
 from ..errors import StfbenchError
-from ..paths import cache_root
+from ..paths import cache_lock, cache_root
 from ..scan import Scan
 from .digests import fingerprint
 from .guard import GuardedTarget
@@ -91,10 +91,12 @@ def synthetic_tree(dataset: type[LidarDataset], counts: Mapping[str, int], progr
         json.dumps([dataset.format, counts, 0, _generator_digest()], sort_keys=True).encode()
     ).hexdigest()[:16]
     out = cache_root() / f"{dataset.format}-{key}"
-    if out.is_dir() and (out / ".complete").is_file():
+    if (out / ".complete").is_file():
         return out, key
-    dataset.write_synthetic(out, counts, progress)
-    (out / ".complete").write_text(key)
+    with cache_lock(out.name):  # another process making the same tree finishes it first
+        if not (out / ".complete").is_file():
+            dataset.write_synthetic(out, counts, progress)
+            (out / ".complete").write_text(key)
     return out, key
 
 

@@ -9,7 +9,7 @@ from pathlib import Path
 
 from ..datasets import LidarDataset
 from ..errors import DataError, StfbenchError
-from ..paths import cache_root
+from ..paths import cache_lock, cache_root
 
 
 def fingerprint(dataset: LidarDataset, indices: Sequence[int]) -> str:
@@ -56,14 +56,10 @@ class _DigestCache:
     def __exit__(self, *exc) -> None:
         if not self.new or exc[0] is not None:
             return
-        import fcntl
-
         from ..formats import write_bytes_atomic
 
         try:
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-            with open(self.path.with_name(self.path.name + ".lock"), "a") as lock:
-                fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes
+            with cache_lock(self.path.name):
                 try:
                     entries = json.loads(self.path.read_text())
                 except (OSError, ValueError):
