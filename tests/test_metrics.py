@@ -138,3 +138,18 @@ def test_accepts_torch_tensors():
     torch = pytest.importorskip("torch")
     cm = ConfusionMatrix().update(torch.tensor([1, 2]), torch.tensor([1, 1]))
     assert cm.matrix[1, 1] == 1 and cm.matrix[1, 2] == 1
+
+
+def test_iou_counts_are_true_positives_ground_truth_and_predictions_and_add_up_over_scans():
+    """The bootstrap sums per-scan (tp, gt, pred) counts instead of whole matrices: the same IoU, exactly."""
+    from stfbench.metrics import class_iou, iou_counts, mean_iou, mean_iou_of_counts
+
+    m = np.zeros((19, 19), np.int64)
+    m[0, 0], m[0, 1], m[1, 1], m[2, 0] = 5, 3, 4, 2  # matrix[ground truth, prediction]
+    counts = iou_counts(m)
+    assert counts[:, :3].tolist() == [[5, 4, 0], [8, 4, 2], [7, 7, 0]]  # tp; gt (row sums); pred (column sums)
+    assert class_iou(m)[:3].tolist() == [5 / (8 + 7 - 5), 4 / (4 + 7 - 4), 0.0]
+    rng = np.random.default_rng(0)
+    scans = rng.integers(0, 50, (6, 19, 19)) * (rng.random((6, 19, 19)) < 0.2)
+    assert np.array_equal(iou_counts(scans).sum(0), iou_counts(scans.sum(0)))
+    assert mean_iou_of_counts(iou_counts(scans).sum(0), "pointdr", True) == mean_iou(scans.sum(0), "pointdr", True)

@@ -41,14 +41,26 @@ def _array(x) -> np.ndarray:
     return np.asarray(x).reshape(-1)
 
 
+def iou_counts(matrices: np.ndarray) -> np.ndarray:
+    """``(..., 3, C)``: per class the true positives, ground-truth and predicted points of a ``(..., C, C)``
+    stack of confusion matrices; all an IoU needs, and linear in the matrix (the counts of a sum of
+    matrices are the sum of their counts), so a bootstrap can sum these instead of whole matrices."""
+    m = np.asarray(matrices)
+    return np.stack([np.diagonal(m, axis1=-2, axis2=-1), m.sum(-1), m.sum(-2)], -2)
+
+
 def class_iou(matrices: np.ndarray, protocol: str = "semantickitti", subset: bool = False) -> np.ndarray:
     """Per-class IoU of a ``(..., C, C)`` stack of confusion matrices under ``protocol`` (the table
     above); NaN where the protocol leaves a class out. ``subset=True`` for a per-weather part of a split."""
+    return class_iou_of_counts(iou_counts(matrices), protocol, subset)
+
+
+def class_iou_of_counts(counts: np.ndarray, protocol: str = "semantickitti", subset: bool = False) -> np.ndarray:
+    """:func:`class_iou` from the ``(..., 3, C)`` :func:`iou_counts` of the matrices."""
     if protocol not in PROTOCOLS:
         raise StfbenchError(f"unknown IoU protocol {protocol!r}; valid: {', '.join(PROTOCOLS)}")
-    m = np.asarray(matrices)
-    tp = np.diagonal(m, axis1=-2, axis2=-1)
-    gt, pred = m.sum(-1), m.sum(-2)
+    counts = np.asarray(counts)
+    tp, gt, pred = counts[..., 0, :], counts[..., 1, :], counts[..., 2, :]
     union = gt + pred - tp
     with np.errstate(invalid="ignore", divide="ignore"):
         iou = np.where(union > 0, tp / np.maximum(union, 1), np.nan)
@@ -61,7 +73,12 @@ def class_iou(matrices: np.ndarray, protocol: str = "semantickitti", subset: boo
 
 def mean_iou(matrices: np.ndarray, protocol: str = "semantickitti", subset: bool = False) -> np.ndarray:
     """mIoU of each matrix of a ``(..., C, C)`` stack (NaN where no class is averaged)."""
-    iou = class_iou(matrices, protocol, subset)
+    return mean_iou_of_counts(iou_counts(matrices), protocol, subset)
+
+
+def mean_iou_of_counts(counts: np.ndarray, protocol: str = "semantickitti", subset: bool = False) -> np.ndarray:
+    """:func:`mean_iou` from the ``(..., 3, C)`` :func:`iou_counts` of the matrices."""
+    iou = class_iou_of_counts(counts, protocol, subset)
     n = (~np.isnan(iou)).sum(-1)
     with np.errstate(invalid="ignore", divide="ignore"):
         return np.where(n > 0, np.nansum(iou, -1) / np.maximum(n, 1), np.nan)

@@ -38,7 +38,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import StfbenchError
-from .metrics import ALL, class_iou, dense, mean_iou
+from .metrics import ALL, class_iou, dense, iou_counts, mean_iou, mean_iou_of_counts
 
 REPS = 2000
 
@@ -283,19 +283,23 @@ def _bootstrap(
     rng = np.random.default_rng(seed)
     s = groups[0][0].shape[0]
     shape = groups[0][0].shape[2:]
-    flat = [[a.reshape(s, a.shape[1], -1).astype(np.float64) for a in g] for g in groups]
+    flat = [[iou_counts(a).reshape(-1, 3 * shape[-1]).astype(np.float64) for a in g] for g in groups]  # (S*N, 3C)
     draws = []
-    for start in range(0, reps, 100):  # 100 draws at a time: (100, S, N, C*C) stays small
+    for start in range(0, reps, 100):  # 100 draws at a time
         r = min(100, reps - start)
         picked = rng.integers(0, s, (r, s))  # seeds, with replacement
         mious = []
-        for g in flat:
-            n = g[0].shape[1]
+        for g, stacks in zip(flat, groups, strict=True):
+            n = stacks[0].shape[1]
             scans = rng.integers(0, n, (r, s, n))  # each drawn seed's scans, with replacement
             offset = (np.arange(r * s) * n).reshape(r, s, 1)
             weights = np.bincount((scans + offset).ravel(), minlength=r * s * n).reshape(r, s, n).astype(np.float64)
-            sums = [np.einsum("rsn,rsnk->rsk", weights, a[picked]).reshape(r, s, *shape) for a in g]
-            mious.append([mean_iou(m, protocol, subset) for m in sums])
+            # draw (r, j) counts scan i of seed picked[r, j] weights[r, j, i] times: one matrix product of the
+            # (r * S, S * N) counts with the scans' (S * N, 3C) IoU counts, exact (integers in float64)
+            counts = np.zeros((r, s, s, n))
+            counts[np.arange(r)[:, None], np.arange(s)[None, :], picked] = weights
+            sums = [(counts.reshape(r * s, s * n) @ a).reshape(r, s, 3, shape[-1]) for a in g]
+            mious.append([mean_iou_of_counts(m, protocol, subset) for m in sums])
         draws.append(statistic(mious).mean(1))
     draws = np.concatenate(draws)
     low, high = np.nanpercentile(draws, [2.5, 97.5])
