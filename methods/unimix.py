@@ -21,6 +21,11 @@ Our choices, each a ``--set`` parameter where it is a number:
 * Source-only restricts it: UniMix's teacher-student stage, its target pseudo-labels and every mix with
   target scans need target data, which the protocol forbids; what remains is training on source and
   bridge mixes with the source labels.
+* On the synthetic STF-like target the bridge's weather is the very simulator that made the target's
+  (the same fog, rain and snow models and severity ranges), which real physics simulators never are for
+  SemanticSTF: its synthetic rows measure how much a method gains when its augmentation matches the
+  target's corruption model, an upper bound for what it would gain on real scans. No target scan or
+  label is read.
 """
 
 from __future__ import annotations
