@@ -24,8 +24,8 @@ Our choices, each a ``--set`` parameter where it is a number:
 * On the synthetic STF-like target the bridge's weather is the very simulator that made the target's
   (the same fog, rain and snow models and severity ranges), which real physics simulators never are for
   SemanticSTF: its synthetic rows measure how much a method gains when its augmentation matches the
-  target's corruption model, an upper bound for what it would gain on real scans. No target scan or
-  label is read.
+  target's corruption model, which is likely more than it would gain on real scans (not measured here).
+  No target scan or label is read.
 """
 
 from __future__ import annotations

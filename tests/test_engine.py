@@ -245,6 +245,22 @@ def test_a_dry_run_says_what_would_be_reused_resumed_and_run_with_estimates_and_
     assert "fail   source_only seed 1:" in out and "not a readable stfbench checkpoint" in out and "1 would fail" in out
 
 
+def test_a_dry_runs_total_counts_a_shared_run_once_and_each_request_at_least_its_longest_run():
+    from stfbench.engine.run import Job, Planned, first_of_each, wall_seconds
+
+    def planned(record: str, action: str, estimate: float | None) -> Planned:
+        return Planned(Job({}, "", Path(record), Path()), action, estimate=estimate)
+
+    shared = planned("a", "run", 600.0)  # a record the second request plans too (it will find it made)
+    groups = [[planned("a", "run", 600.0), planned("b", "resume", 200.0), planned("c", "reuse", None)],
+              [shared, planned("d", "run", 100.0), planned("e", "run", None)]]  # fmt: skip
+    assert [p.job.record.name for p in first_of_each(groups)] == ["a", "b", "c", "d", "e"]
+    assert first_of_each(groups)[0] is groups[0][0]
+    # request 1: max((600 + 200) / 2, 600) = 600; request 2: d alone (a counts in request 1), max(50, 100) = 100
+    assert wall_seconds(groups, 2) == 700.0
+    assert wall_seconds(groups, 1) == 800.0 + 100.0
+
+
 def test_run_costs_estimate_from_the_variant_then_the_method_and_never_across_schedules(tmp_path):
     from stfbench.records import FORMAT, RunCosts
 

@@ -247,11 +247,10 @@ def _dry_run(groups: list[list], jobs: int) -> int:
     """``--dry-run``: one line per run (reuse, resume, run or fail, with its estimate), then the totals. Each
     group is one request, run after the one before with its own ``jobs`` workers, so its wall time is at
     least its longest run and at least its sum over ``jobs``."""
-    seen: dict = {}
-    for group in groups:
-        for p in group:  # two studies can share a run (Table I's rows in the ablations): the first runs it
-            seen.setdefault(p.job.record, p)
-    for p in seen.values():
+    from .engine.run import first_of_each, wall_seconds
+
+    planned = first_of_each(groups)
+    for p in planned:
         c = p.job.config
         where = f" at step {p.at} of {p.total}" if p.action == "resume" else ""
         if p.action == "reuse":
@@ -261,18 +260,14 @@ def _dry_run(groups: list[list], jobs: int) -> int:
         else:
             cost = f"about {p.estimate / 60:.0f} min ({p.basis})"
         print(f"{p.action:<7}{c['variant']} seed {c['seed']}{where}: {cost}  [{p.job.record}]")
-    todo = [p for p in seen.values() if p.action in ("run", "resume")]
-    failing = [p for p in seen.values() if p.action == "fail"]
+    todo = [p for p in planned if p.action in ("run", "resume")]
+    failing = [p for p in planned if p.action == "fail"]
     known = [p for p in todo if p.estimate is not None]
-    print(f"\n{len(seen)} runs: {len(seen) - len(todo) - len(failing)} complete, {len(todo)} to run "
+    print(f"\n{len(planned)} runs: {len(planned) - len(todo) - len(failing)} complete, {len(todo)} to run "
           f"({sum(p.action == 'resume' for p in todo)} resumed from a checkpoint)"
           + (f", {len(failing)} would fail" if failing else "") + "; nothing was run.")  # fmt: skip
     if known:
-        hours = sum(p.estimate for p in known) / 3600
-        wall, counted = 0.0, {id(p) for p in known}
-        for group in groups:
-            mine = [p.estimate for p in group if id(p) in counted and seen[p.job.record] is p]
-            wall += max(sum(mine) / jobs, max(mine)) if mine else 0.0
+        hours, wall = sum(p.estimate for p in known) / 3600, wall_seconds(groups, jobs)
         unknown = f", not counting {len(todo) - len(known)} without an estimate" if len(known) < len(todo) else ""
         print(f"About {hours:.1f} h of runs{unknown}, at the pace of the records the estimates are from: "
               f"with --jobs {jobs}, about {wall / 3600:.1f} h.")  # fmt: skip

@@ -23,7 +23,7 @@ import platform
 import statistics
 import subprocess
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -201,30 +201,37 @@ def step_statistics(stats: dict[str, list[float]]) -> dict[str, dict[str, Any]]:
     return out
 
 
-def run_parts(record: dict[str, Any]) -> tuple[float, float] | None:
-    """What one run cost by its record's own clock: its fixed seconds (data and evaluation) and its
-    training seconds over the whole schedule; None where the record cannot say. A run resumed from a
+class RunCost(NamedTuple):
+    """What one run cost by its record's own clock (:func:`run_parts`)."""
+
+    fixed: float  # data and evaluation seconds
+    train: float  # training seconds over the whole schedule
+    scaled: bool  # the training was timed only after a resume, and is counted at that rate
+
+
+def run_parts(record: dict[str, Any]) -> RunCost | None:
+    """What one run cost by its record's own clock; None where the record cannot say. A run resumed from a
     checkpoint adds the training seconds the checkpoint kept (``train_s_before_resume``); records made
     before checkpoints kept them timed only the last ``T - r`` iterations after a resume at ``r`` of
-    ``T``, and their training is counted at that rate over all ``T`` (unknown if ``r = T``)."""
+    ``T``, and their training is counted at that rate over all ``T`` (``scaled``; unknown if ``r = T``)."""
     timing, training = record.get("timing"), record.get("training") or {}
     if not isinstance(timing, dict) or not isinstance(timing.get("train_s"), int | float):
         return None
     fixed = float(timing.get("data_s", 0.0)) + float(timing.get("eval_s", 0.0))
     total, resumed = training.get("iterations"), training.get("resumed_at")
     if "train_s_before_resume" in timing:
-        return fixed, timing["train_s"] + timing["train_s_before_resume"]
+        return RunCost(fixed, timing["train_s"] + timing["train_s_before_resume"], False)
     if not resumed:
-        return fixed, float(timing["train_s"])
+        return RunCost(fixed, float(timing["train_s"]), False)
     if not total or resumed >= total:
         return None
-    return fixed, timing["train_s"] * total / (total - resumed)
+    return RunCost(fixed, timing["train_s"] * total / (total - resumed), True)
 
 
 def run_seconds(record: dict[str, Any]) -> float | None:
     """The whole of :func:`run_parts` (None where the record cannot say)."""
-    parts = run_parts(record)
-    return None if parts is None else sum(parts)
+    cost = run_parts(record)
+    return None if cost is None else cost.fixed + cost.train
 
 
 class RunCosts:
@@ -232,8 +239,8 @@ class RunCosts:
     for one schedule, device and thread count: what ``--dry-run`` estimates a run from."""
 
     def __init__(self, runs_dir: Path) -> None:
-        self.by_variant: dict[tuple, list[tuple[float, float]]] = {}
-        self.by_method: dict[tuple, list[tuple[float, float]]] = {}
+        self.by_variant: dict[tuple, list[RunCost]] = {}
+        self.by_method: dict[tuple, list[RunCost]] = {}
         for path in sorted(Path(runs_dir).rglob("seed*.json")):
             record = load_record(path)
             parts = None if record is None else run_parts(record)
@@ -257,7 +264,7 @@ class RunCosts:
                                   (self.by_method, config["method"], f"{config['method']}'s variants")):  # fmt: skip
             parts = table.get((name, *key))
             if parts:
-                fixed, train = (statistics.median(p[k] for p in parts) for k in (0, 1))
+                fixed, train = statistics.median(p.fixed for p in parts), statistics.median(p.train for p in parts)
                 plural = "s" * (len(parts) > 1)
                 return fixed + share * train, f"median of {len(parts)} record{plural} of {what}"
         return None, "no estimate: no complete record of this method, schedule, device and threads yet"

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import os
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -211,12 +211,23 @@ def _execute(job: Job, request: Request, world: World, progress) -> dict[str, An
 
 
 def prepare_data(request: Request, preset: Preset, source: DataSpec, target: DataSpec, progress=None):
-    """Generate (or find) the data once, before any job runs; returns the fingerprints."""
+    """Generate (or find) the data once, before any job runs; returns the source's and the target's
+    fingerprints and the number of training scans."""
     src = open_source(source, preset, progress)
     fps = src.train.fingerprint() + (src.val.fingerprint() if src.val is not None else "")
     target_fp = open_target(target, preset, progress, split=request.split).fingerprint()
     clear = open_clear_target(target, preset, progress, split=request.split)
-    return fps, target_fp + ("" if clear is None else clear.fingerprint())
+    return fps, target_fp + ("" if clear is None else clear.fingerprint()), len(src.train)
+
+
+def _keyed(request: Request, preset: Preset, source: DataSpec, target: DataSpec, jobs: list[Job], progress):
+    """Prepare the data, key every job by its digest, and sort the jobs into those to run and the complete
+    records to reuse (:func:`_plan`); also the number of training scans. :func:`run` and :func:`preview`."""
+    source_fp, target_fp, n_train = prepare_data(
+        request, preset, source, target, (lambda d, t: progress("data", d, t)) if progress else None
+    )
+    _finish_plan(request, jobs, source_fp, target_fp)
+    return (*_plan(request, jobs), n_train)
 
 
 def _worker(job: Job, request: Request) -> dict[str, Any]:
@@ -293,10 +304,8 @@ def preview(
     Estimates come from ``costs`` (default: the complete records under ``request.runs_dir``); a resumed
     job's counts the training steps left and the whole evaluation."""
     preset, source, target, jobs = resolve(request)
-    fp = prepare_data(request, preset, source, target, (lambda d, t: progress("data", d, t)) if progress else None)
-    _finish_plan(request, jobs, *fp)
-    total = preset.total_iterations(len(open_source(source, preset).train))
-    todo, reuse = _plan(request, jobs)
+    todo, reuse, n_train = _keyed(request, preset, source, target, jobs, progress)
+    total = preset.total_iterations(n_train)
     costs = costs or RunCosts(request.runs_dir)
     planned = {id(job): Planned(job, "reuse", total, total) for job, _ in reuse}
     for job in todo:
@@ -313,6 +322,27 @@ def preview(
     return [planned[id(job)] for job in jobs]
 
 
+def first_of_each(groups: Sequence[Sequence[Planned]]) -> list[Planned]:
+    """Each run once, as the first request that names it plans it (two studies can share a run: Table I's
+    rows in the ablations; the later request finds its record made)."""
+    seen: dict[Path, Planned] = {}
+    for group in groups:
+        for p in group:
+            seen.setdefault(p.job.record, p)
+    return list(seen.values())
+
+
+def wall_seconds(groups: Sequence[Sequence[Planned]], jobs: int) -> float:
+    """About how long the requests' estimated runs take, one request after the other, each with its own
+    ``jobs`` workers: per request, at least its longest run and at least its sum over ``jobs``."""
+    first = {id(p) for p in first_of_each(groups) if p.action in ("run", "resume") and p.estimate is not None}
+    total = 0.0
+    for group in groups:
+        mine = [p.estimate for p in group if id(p) in first]
+        total += max(sum(mine) / jobs, max(mine)) if mine else 0.0
+    return total
+
+
 def run(
     request: Request,
     progress: Callable[[str, int, int], None] | None = None,
@@ -326,9 +356,7 @@ def run(
     preset, source, target, jobs = resolve(request)
     _folders(request)
     world = init_world(request.device)
-    fp = prepare_data(request, preset, source, target, (lambda d, t: progress("data", d, t)) if progress else None)
-    _finish_plan(request, jobs, *fp)
-    todo, reuse = _plan(request, jobs)
+    todo, reuse, _ = _keyed(request, preset, source, target, jobs, progress)
     results: list[tuple[Job, dict[str, Any] | None, BaseException | None]] = []
     for job, existing in reuse:
         results.append((job, existing, None))

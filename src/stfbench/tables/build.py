@@ -36,7 +36,7 @@ from typing import Any
 
 from ..errors import StfbenchError
 from ..metrics import ALL
-from ..records import read_record, run_seconds, seed_records, variant_folder
+from ..records import read_record, run_parts, seed_records, variant_folder
 from ..registry import Registry
 from ..stats import Cell, Difference, Runs, paired_difference, paired_resilience_difference, resilience, weather_drop
 from ..studies import STUDIES, Study
@@ -201,20 +201,20 @@ def environment_notes(runs: list[Runs]) -> list[str]:
 def cost_notes(runs: list[Runs]) -> list[str]:
     """One sentence: how long the table's runs took in all, by their records' clocks."""
     records = [record for r in runs for record in r.records.values()]
-    seconds = [s for s in map(run_seconds, records) if s is not None]
-    if not seconds:
+    costs = [c for c in map(run_parts, records) if c is not None]
+    if not costs:
         return []
+    seconds = [c.fixed + c.train for c in costs]
     one = all(r["config"].get("threads", 1) == 1 and r["config"].get("device", "cpu") == "cpu" for r in records)
     each = "one CPU thread each; " if one else ""
     text = (f"Cost by the records' clocks: {len(seconds)} runs, {sum(seconds) / 3600:.1f} h in all ({each}median "
             f"{median(seconds) / 60:.1f} min a run, longest {max(seconds) / 60:.1f})")  # fmt: skip
-    guessed = [r for r in records if (r.get("training") or {}).get("resumed_at") and run_seconds(r) is not None
-               and "train_s_before_resume" not in r["timing"]]  # fmt: skip
-    if guessed:
-        text += (f"; {len(guessed)} resumed from a checkpoint that kept no time, counted at their own rate over the "
+    scaled = sum(c.scaled for c in costs)
+    if scaled:
+        text += (f"; {scaled} resumed from a checkpoint that kept no time, counted at their own rate over the "
                  "whole schedule")  # fmt: skip
-    if len(seconds) < len(records):
-        text += f"; {len(records) - len(seconds)} whose records cannot say are left out"
+    if len(costs) < len(records):
+        text += f"; {len(records) - len(costs)} whose records cannot say are left out"
     return [text + "."]
 
 
