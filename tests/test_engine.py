@@ -209,7 +209,7 @@ def test_an_interrupted_run_resumes_to_the_same_metrics(tmp_path, ci_runs):
     timing = resumed["timing"]  # the checkpoint kept the first 25 steps' seconds: the record has the whole run's
     assert timing["train_s_before_resume"] > 0 and "train_s_before_resume" not in ci_runs[0]["timing"]
     whole = timing["data_s"] + timing["train_s"] + timing["train_s_before_resume"] + timing["eval_s"]
-    assert run_seconds(resumed) == whole
+    assert run_seconds(resumed) == pytest.approx(whole)  # the same four parts, summed in another order
 
 
 def test_a_dry_run_says_what_would_be_reused_resumed_and_run_with_estimates_and_runs_nothing(tmp_path, tiny, capsys):

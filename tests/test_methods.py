@@ -452,7 +452,7 @@ def test_lga_carries_the_recipes_lovasz_weight_with_and_without_the_drop():
                         "inverse_sqrt", lovasz=lovasz)  # fmt: skip
             terms[lovasz] = build("lga", drop=drop, kappa="0").training_step(step)
         for term in ("before", "after"):
-            assert float(terms[1.0][term]) > float(terms[0.0][term]) + 1e-3, (drop, term)
+            assert float(terms[1.0][term].detach()) > float(terms[0.0][term].detach()) + 1e-3, (drop, term)
 
 
 def test_batch_class_weights_are_the_batchs_and_another_word_is_refused():
