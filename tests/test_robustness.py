@@ -15,23 +15,25 @@ from stfbench.cli import main
 from stfbench.corruptions import CORRUPTIONS, Corruption
 from stfbench.engine import presets
 from stfbench.errors import StfbenchError
-from stfbench.stats import Cell, paired_seed_difference
 from stfbench.tables import readme
 
 TINY = replace(tiny_preset.TINY, source_val_scans=2)
 
 
-def _record(clean: float, levels: dict[str, list[float]]) -> dict:
-    """A robustness record whose every part has the given mIoU: each of the 19 classes has IoU ``q``, with
-    ``t`` of its 1000 points right and the rest taken for the next class, so ``q = t / (t + 2 (1000 - t))``."""
+def _record(clean: float, levels: dict[str, list[float]], scans: int = 2) -> dict:
+    """A robustness record whose every part has the given mIoU: on each of ``scans`` scans each of the 19
+    classes has IoU ``q``, with ``t`` of its 1000 points right and the rest taken for the next class, so
+    ``q = t / (t + 2 (1000 - t))``."""
+    from stfbench.metrics import iou_counts
 
     def part(q: float) -> dict:
         t = round(2000 * q / (1 + q))
-        cm = np.diag(np.full(19, t)) + np.roll(np.diag(np.full(19, 1000 - t)), 1, axis=1)  # cm[pred, gt]
-        return {"confusion": cm.tolist()}
+        cm = np.diag(np.full(19, t)) + np.roll(np.diag(np.full(19, 1000 - t)), 1, axis=1)  # cm[gt, pred]
+        return {"confusion": (scans * cm).tolist(), "scan_counts": [iou_counts(cm).tolist()] * scans}
 
     sev = ("light", "moderate", "heavy")
-    return {"clean": part(clean), "levels": {c: dict(zip(sev, map(part, v), strict=True)) for c, v in levels.items()}}
+    return {"scan_ids": [f"s{j}" for j in range(scans)], "clean": part(clean),
+            "levels": {c: dict(zip(sev, map(part, v), strict=True)) for c, v in levels.items()}}  # fmt: skip
 
 
 def test_ce_and_rr_are_robo3ds_ratios_and_the_baseline_scores_100():
@@ -57,15 +59,25 @@ def test_ce_and_rr_without_a_denominator_are_refused_not_nan():
         rb.resilience_rates(_record(0.0, {"fog": [0.1] * 3}))
 
 
-def test_the_paired_seed_interval_is_a_t_interval_and_says_which_way_is_better():
-    a, b = Cell((10.0, 12.0, 14.0), (0, 1, 2)), Cell((9.0, 10.0, 11.0), (0, 1, 2))
-    d = paired_seed_difference(a, b)  # differences 1, 2, 3: mean 2, sd 1, t(0.975, 2) = 4.303
-    assert (d.mean, d.low, d.high) == pytest.approx((2.0, 2 - 4.303 / 3**0.5, 2 + 4.303 / 3**0.5), abs=1e-3)
-    x = 2 * 3**0.5  # P(T > 0) for T ~ 2 + t_2 / sqrt 3 is the t_2 cdf at x, 1/2 + x / (2 sqrt(2 + x^2))
-    assert d.p_improvement == pytest.approx(0.5 + x / (2 * (2 + x * x) ** 0.5))
-    assert paired_seed_difference(a, b, lower_is_better=True).p_improvement == pytest.approx(1 - d.p_improvement)
-    one = paired_seed_difference(Cell((1.0,), (0,)), b)
-    assert one.mean == -8.0 and np.isnan(one.low)
+def test_the_intervals_resample_seeds_and_scans_and_say_which_way_is_better():
+    base = {k: _record(0.9, {"fog": [0.8, 0.7, 0.6], "snow": [0.8] * 3}) for k in (0, 1)}
+    same = {k: _record(0.9, {"fog": [0.8, 0.7, 0.6], "snow": [0.8] * 3}) for k in (0, 1)}
+    ce, rr = rb.paired_differences(same, base)  # the baseline against a copy of itself: no difference, ever
+    assert (ce.mean, ce.low, ce.high, rr.mean, rr.low, rr.high) == (0.0,) * 6 and ce.seeds == (0, 1)
+    better = {k: _record(0.9, {"fog": [0.9, 0.85, 0.8], "snow": [0.9] * 3}) for k in (0, 1)}
+    ce, rr = rb.paired_differences(better, base)
+    assert ce.mean == pytest.approx(100 * np.mean([rb.mce(better[k], base[k]) for k in (0, 1)]) - 100)
+    assert rr.mean == pytest.approx(100 * np.mean([rb.mrr(better[k]) - rb.mrr(base[k]) for k in (0, 1)]))
+    assert ce.high < 0 and ce.p_improvement == 1.0 and rr.low > 0 and rr.p_improvement == 1.0  # lower mCE is better
+    # one good and one bad scan: the scan draw spreads the interval, and the point is the summed scans'
+    mixed = {k: _record(0.9, {"fog": [0.9, 0.85, 0.8], "snow": [0.9] * 3}) for k in (0, 1)}
+    for k in (0, 1):
+        mixed[k]["levels"]["fog"]["heavy"]["scan_counts"][1] = base[k]["levels"]["fog"]["heavy"]["scan_counts"][0]
+    ce_mixed, _ = rb.paired_differences(mixed, base)
+    assert ce_mixed.low < ce_mixed.high and ce_mixed.mean > ce.mean
+    other = {k: {**_record(0.9, {"fog": [0.8] * 3, "snow": [0.8] * 3}), "scan_ids": ["a", "b"]} for k in (0, 1)}
+    with pytest.raises(StfbenchError, match="seed 0: the model and the baseline were evaluated on different scans"):
+        rb.paired_differences(other, base)
 
 
 @pytest.fixture(scope="module")
@@ -95,6 +107,11 @@ def test_robustness_evaluates_the_saved_models_and_writes_the_table_and_heat_map
     assert rec["run_hash"] == run["config_hash"] and set(rec["levels"]) == set(CORRUPTIONS)
     assert rec["clean"]["confusion"] == run["source_val"]["confusion"]  # the clean scans are the in-domain ones
     assert all(rec["levels"][c][s]["scans"] == 2 for c in CORRUPTIONS for s in ("light", "moderate", "heavy"))
+    assert rec["scan_ids"] == [r["id"] for r in run["source_val"]["per_scan"]]
+    for part in [rec["clean"], *(v for c in CORRUPTIONS for v in rec["levels"][c].values())]:  # each scan's counts
+        summed = np.asarray(part["scan_counts"]).sum(0)  # add up to the level's matrix: tp, ground truth, predicted
+        cm = np.asarray(part["confusion"])
+        assert (summed == [np.diag(cm), cm.sum(1), cm.sum(0)]).all()
     for ext in ("md", "tex", "csv", "json"):
         assert (root / f"results/tables/tiny/robustness.{ext}").stat().st_size > 0
     assert (root / "results/figures/tiny/robustness.png").stat().st_size > 0
@@ -136,6 +153,22 @@ def test_an_unchanged_tree_has_an_mrr_of_100_and_another_tree_never_reuses_its_r
     capsys.readouterr()
     assert main([*args[:2], str(other), *args[3:]]) == 2
     assert "robustness records of another run or tree exist" in capsys.readouterr().err
+
+
+def test_a_record_of_the_older_format_is_evaluated_again_unless_it_is_another_runs(study, capsys):
+    root, args = study
+    path = root / "results/robustness/synthetic-kitti-c/tiny/dropout/seed1.json"
+    kept = json.loads(path.read_text())
+    older = {k: v for k, v in kept.items() if k != "scan_ids"} | {"format": "stfbench-robustness/1"}
+    path.write_text(json.dumps({**older, "run_hash": "another-run"}))
+    capsys.readouterr()
+    assert main(args) == 2  # never replaced without --force, whatever its format
+    assert "robustness records of another run or tree exist where these would be written" in capsys.readouterr().err
+    path.write_text(json.dumps(older))  # the same run's, without per-scan counts: evaluated again
+    assert main(args) == 0
+    assert "5 evaluated before, 1 to evaluate" in capsys.readouterr().out
+    assert json.loads(path.read_text()) == {**kept, "seconds": json.loads(path.read_text())["seconds"],
+                                            "environment": json.loads(path.read_text())["environment"]}  # fmt: skip
 
 
 def _fake(seed: int, variant: str, clean: float, fog: list[float]) -> dict:

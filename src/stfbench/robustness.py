@@ -17,16 +17,23 @@ for the default tree (the source's held-out scans) it is the record's in-domain 
 
 Evaluation trains nothing: it loads each run's final checkpoint (``<checkpoints>/<config hash>.pt``,
 checked against the run record) and writes one *robustness record* per run,
-``<out>/<tree>/<preset>/<variant>/seed<k>.json``: the summed confusion matrix of the clean scans and of
-every corruption and severity, keyed by the run's config hash and the tree's content digest (a record of
-another run or tree at that path is never replaced without ``force``). Per-scan matrices are not kept
-(24 levels would make a record some 6 MB), so the intervals are over seeds only: a paired t interval
-(:func:`stfbench.stats.paired_seed_difference`), not the comparison tables' scan bootstrap.
+``<out>/<tree>/<preset>/<variant>/seed<k>.json``: for the clean scans and for every corruption and
+severity the summed confusion matrix and, per scan (in the order of the record's ``scan_ids``, the same
+scans at every level), its :func:`~stfbench.metrics.iou_counts` (true positive, ground-truth and predicted
+points per class: all an IoU needs, 57 numbers where a matrix has 361), keyed by the run's config hash and
+the tree's content digest (a record of another run or tree at that path is never replaced without
+``force``; one of an older format is evaluated again).
+
+The intervals are the comparison tables' (:mod:`stfbench.stats`): a hierarchical paired bootstrap that
+draws the seeds, then the tree's scans (one draw of scan ids for the clean scans, every level, the method
+and the baseline: scan ``j`` of each level is clean scan ``j`` corrupted), and recomputes CE, mCE, RR and
+mRR from the resampled sums (:func:`paired_differences`).
 """
 
 from __future__ import annotations
 
 import hashlib
+import json
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
@@ -37,10 +44,11 @@ import numpy as np
 
 from .corruptions import CorruptedTree, open_tree, write_tree
 from .errors import StfbenchError
-from .metrics import ConfusionMatrix, mean_iou
+from .metrics import ConfusionMatrix, dense, iou_counts, mean_iou
 from .records import read_complete, write_record
+from .stats import REPS, Difference, bootstrap_counts
 
-FORMAT = "stfbench-robustness/1"
+FORMAT = "stfbench-robustness/2"  # /1 kept no per-scan counts
 CLEAN = "clean"
 DEFAULT_TREE = "synthetic-kitti-c"  # the name of the default tree (:func:`default_tree`)
 
@@ -135,6 +143,9 @@ def plan(
             same = existing["run_hash"] == run["config_hash"] and existing["tree"].get("digest") == digest
             (done if same else conflicts).append(path)
             continue
+        if not force and _older_run(path) not in (None, run["config_hash"]):
+            conflicts.append(path)  # an older record of another run: replaced only with force, as any other
+            continue
         todo.append(_job(label, run, name, out, checkpoints))
     if conflicts:
         raise StfbenchError(f"robustness records of another run or tree exist where these would be written: "
@@ -172,11 +183,12 @@ def robustness_path(out: Path, tree: str, config: Mapping[str, Any]) -> Path:
     return Path(out) / tree / config["preset"] / config["variant"] / f"seed{config['seed']}.json"
 
 
-_KEYS = ("run_hash", "config", "tree", "clean", "levels")
+_KEYS = ("run_hash", "config", "tree", "scan_ids", "clean", "levels")
 
 
-def _part(entry: Any) -> bool:
-    return isinstance(entry, dict) and isinstance(entry.get("confusion"), list)
+def _part(entry: Any, scans: int) -> bool:
+    counts = entry.get("scan_counts") if isinstance(entry, dict) else None
+    return isinstance(entry.get("confusion"), list) and isinstance(counts, list) and len(counts) == scans
 
 
 def read_robustness(path: Path) -> dict[str, Any]:
@@ -184,29 +196,42 @@ def read_robustness(path: Path) -> dict[str, Any]:
     record = read_complete(path, FORMAT, "robustness record")
     missing = [k for k in _KEYS if k not in record]
     if not missing:
-        levels, config = record["levels"], record["config"]
+        levels, config, n = record["levels"], record["config"], len(record["scan_ids"] or ())
         if not isinstance(config, dict) or not {"seed", "variant", "preset"} <= set(config):
             missing.append("config (seed, variant, preset)")
         if not isinstance(record["tree"], dict) or "digest" not in record["tree"]:
             missing.append("tree.digest")
-        if not _part(record["clean"]):
-            missing.append("clean.confusion")
+        if not _part(record["clean"], n):
+            missing.append("clean (confusion, scan_counts of every scan)")
         if (
             not isinstance(levels, dict)
             or not levels
-            or not all(isinstance(v, dict) and v and all(_part(e) for e in v.values()) for v in levels.values())
+            or not all(isinstance(v, dict) and v and all(_part(e, n) for e in v.values()) for v in levels.values())
         ):
-            missing.append("levels (corruption -> severity -> confusion)")
+            missing.append("levels (corruption -> severity -> confusion, scan_counts of every scan)")
     if missing:
         raise StfbenchError(f"{path}: a damaged robustness record (missing or malformed: {', '.join(missing)})")
     return record
 
 
 def _standing(path: Path) -> dict[str, Any] | None:
+    """The complete record at ``path``; None where there is none, or it is damaged or of an older format
+    (evaluated again)."""
     try:
         return read_robustness(path) if path.exists() else None
     except StfbenchError:
-        return None  # damaged: evaluated again
+        return None
+
+
+def _older_run(path: Path) -> str | None:
+    """The run hash of a complete record of an older format at ``path`` (None where there is none)."""
+    try:
+        record = json.loads(Path(path).read_text())
+    except (OSError, ValueError):
+        return None
+    if not isinstance(record, dict) or record.get("status") != "complete" or record.get("format") == FORMAT:
+        return None
+    return str(record.get("run_hash")) if str(record.get("format", "")).startswith("stfbench-robustness/") else None
 
 
 def evaluate_run(job: Job, tree: CorruptedTree, digest: str, device: str = "cpu", progress=None) -> dict[str, Any]:
@@ -227,11 +252,20 @@ def evaluate_run(job: Job, tree: CorruptedTree, digest: str, device: str = "cpu"
                             "(config hash or iteration differs from its record)")  # fmt: skip
     levels = [(None, None), *tree.levels]
     parts: dict[str, Any] = {}
+    ids: list[str] | None = None
     for k, (corruption, severity) in enumerate(levels):
         scans = tree.open(corruption, severity)
-        result = evaluate(model, scans, torch.device(device)).confusion.all
-        entry = {"scans": len(scans), "points": int(result.total), "confusion": result.to_list(),
-                 "miou": float(mean_iou(result.matrix))}  # fmt: skip
+        result = evaluate(model, scans, torch.device(device))
+        summed = result.confusion.all
+        rows = [dense(row["cm"]).matrix for row in result.per_scan]
+        level_ids = [row["id"] for row in result.per_scan]
+        if ids is None:
+            ids = level_ids
+        elif level_ids != ids:
+            raise StfbenchError(f"{tree.root}: {corruption} {severity} holds other scans than the clean ones")
+        counts = iou_counts(np.stack(rows)) if rows else np.zeros((0, 3, summed.num_classes), np.int64)
+        entry = {"scans": len(scans), "points": int(summed.total), "confusion": summed.to_list(),
+                 "miou": float(mean_iou(summed.matrix)), "scan_counts": counts.tolist()}  # fmt: skip
         if corruption is None:
             parts[CLEAN] = entry
         else:
@@ -241,7 +275,7 @@ def evaluate_run(job: Job, tree: CorruptedTree, digest: str, device: str = "cpu"
     record = {
         "format": FORMAT, "status": "complete", "run_hash": job.run["config_hash"], "config": job.run["config"],
         "tree": {"name": tree_name(tree), "digest": digest, "root": str(tree.root), **tree.manifest},
-        "clean": parts.pop(CLEAN), "levels": parts, "seconds": round(time.perf_counter() - t0, 3),
+        "scan_ids": ids, "clean": parts.pop(CLEAN), "levels": parts, "seconds": round(time.perf_counter() - t0, 3),
         "environment": environment(device, torch.get_num_threads()),
     }  # fmt: skip
     write_record(job.record, record)
@@ -251,26 +285,42 @@ def evaluate_run(job: Job, tree: CorruptedTree, digest: str, device: str = "cpu"
 # -- the statistics (module docstring) ---------------------------------------------------------------
 
 
+def _entry(record: Mapping[str, Any], corruption: str | None = None, severity: str | None = None) -> dict:
+    return record["clean"] if corruption is None else record["levels"][corruption][severity]
+
+
 def level_miou(record: Mapping[str, Any], corruption: str | None = None, severity: str | None = None,
                protocol: str = "semantickitti") -> float:  # fmt: skip
     """mIoU (a fraction) of the clean scans (no arguments) or of one level, from its summed matrix."""
-    part = record["clean"] if corruption is None else record["levels"][corruption][severity]
-    return float(mean_iou(ConfusionMatrix.from_list(part["confusion"]).matrix, protocol))
+    matrix = ConfusionMatrix.from_list(_entry(record, corruption, severity)["confusion"]).matrix
+    return float(mean_iou(matrix, protocol))
+
+
+def _ce(mine: Mapping[str, Sequence], base: Mapping[str, Sequence]) -> dict[str, Any]:
+    """``CE_i`` from each corruption's per-severity mIoUs (fractions, or arrays of bootstrap draws)."""
+    return {c: sum(1 - m for m in mine[c]) / sum(1 - b for b in base[c]) for c in mine}
+
+
+def _rr(mine: Mapping[str, Sequence], clean: Any) -> dict[str, Any]:
+    """``RR_i`` from each corruption's per-severity mIoUs and the clean mIoU (fractions or arrays)."""
+    return {c: sum(mine[c]) / (len(mine[c]) * clean) for c in mine}
+
+
+def _mious(record: Mapping[str, Any], protocol: str) -> dict[str, list[float]]:
+    return {c: [level_miou(record, c, s, protocol) for s in levels] for c, levels in record["levels"].items()}
 
 
 def corruption_errors(record: Mapping[str, Any], baseline: Mapping[str, Any], protocol: str = "semantickitti"):
     """``CE_i`` (fractions, 1.0 = the baseline) of every corruption of ``record``, against ``baseline``."""
-    out = {}
     for c, levels in record["levels"].items():
         if c not in baseline["levels"] or set(baseline["levels"][c]) != set(levels):
             raise StfbenchError(f"the baseline's robustness record lacks {c} at some of {', '.join(levels)}")
-        mine = sum(1 - level_miou(record, c, s, protocol) for s in levels)
-        base = sum(1 - level_miou(baseline, c, s, protocol) for s in levels)
-        if not base > 0:  # a perfect (or NaN) baseline on every level: CE has no denominator
-            raise StfbenchError(f"CE of {c}: the baseline's mIoU is {1 - base / len(levels):.4f} over its levels; "
-                                "the corruption error is undefined")  # fmt: skip
-        out[c] = mine / base
-    return out
+    base = {c: [level_miou(baseline, c, s, protocol) for s in levels] for c, levels in record["levels"].items()}
+    for c, values in base.items():
+        if not sum(1 - b for b in values) > 0:  # a perfect (or NaN) baseline on every level: CE has no denominator
+            raise StfbenchError(f"CE of {c}: the baseline's mIoU is {sum(values) / len(values):.4f} over its "
+                                "levels; the corruption error is undefined")  # fmt: skip
+    return {c: float(v) for c, v in _ce(_mious(record, protocol), base).items()}
 
 
 def resilience_rates(record: Mapping[str, Any], protocol: str = "semantickitti") -> dict[str, float]:
@@ -281,8 +331,7 @@ def resilience_rates(record: Mapping[str, Any], protocol: str = "semantickitti")
         config = record.get("config", {})
         raise StfbenchError(f"RR of {config.get('variant', 'a model')} seed {config.get('seed', '?')}: its clean "
                             f"mIoU is {clean:.4f}, so the resilience rate is undefined")  # fmt: skip
-    return {c: float(np.mean([level_miou(record, c, s, protocol) for s in levels])) / clean
-            for c, levels in record["levels"].items()}  # fmt: skip
+    return {c: float(v) for c, v in _rr(_mious(record, protocol), clean).items()}
 
 
 def mce(record: Mapping[str, Any], baseline: Mapping[str, Any], protocol: str = "semantickitti") -> float:
@@ -291,6 +340,50 @@ def mce(record: Mapping[str, Any], baseline: Mapping[str, Any], protocol: str = 
 
 def mrr(record: Mapping[str, Any], protocol: str = "semantickitti") -> float:
     return float(np.mean(list(resilience_rates(record, protocol).values())))
+
+
+def paired_differences(
+    records: Mapping[int, Mapping[str, Any]], baseline: Mapping[int, Mapping[str, Any]],
+    protocol: str = "semantickitti", reps: int = REPS, seed: int = 0,
+) -> tuple[Difference, Difference]:  # fmt: skip
+    """``mCE - mCE_baseline`` (the baseline's is 100 %) and ``mRR - mRR_baseline`` in percentage points over
+    the seeds both have, each with its hierarchical paired bootstrap interval (module docstring): every draw
+    resamples the seeds, then the scans (the same scan ids for every level, the method and the baseline),
+    and recomputes both models' CE and RR from the resampled per-scan counts. Lower mCE is better."""
+    common = sorted(set(records) & set(baseline))
+    if not common:
+        raise StfbenchError("the model and the baseline share no seed of robustness records")
+    for k in common:
+        if records[k]["scan_ids"] != baseline[k]["scan_ids"]:
+            raise StfbenchError(f"seed {k}: the model and the baseline were evaluated on different scans")
+    levels = [(c, s) for c, severities in baseline[common[0]]["levels"].items() for s in severities]
+    parts = [(None, None), *levels]
+
+    def stacks(recs: Mapping[int, Mapping[str, Any]]) -> list[np.ndarray]:  # per part, (S, N, 3, C)
+        return [np.stack([np.asarray(_entry(recs[k], *p)["scan_counts"], np.int64) for k in common]) for p in parts]
+
+    def split(m: Sequence[np.ndarray]) -> tuple[np.ndarray, dict[str, list[np.ndarray]]]:
+        by: dict[str, list[np.ndarray]] = {}
+        for (c, _), value in zip(levels, m[1:], strict=True):
+            by.setdefault(c, []).append(value)
+        return m[0], by
+
+    def halves(m: list[list[np.ndarray]]):
+        return split(m[0][: len(parts)]), split(m[0][len(parts) :])
+
+    def mce_diff(m):
+        (_, mine), (_, base) = halves(m)
+        return np.mean(list(_ce(mine, base).values()), axis=0) - 1.0
+
+    def mrr_diff(m):
+        (clean_a, mine), (clean_b, base) = halves(m)
+        return np.mean(list(_rr(mine, clean_a).values()), axis=0) - np.mean(list(_rr(base, clean_b).values()), axis=0)
+
+    group = [[*stacks(records), *stacks(baseline)]]
+    return (
+        bootstrap_counts(group, mce_diff, protocol, False, reps, seed, common, scale=100.0, lower_is_better=True),
+        bootstrap_counts(group, mrr_diff, protocol, False, reps, seed, common, scale=100.0),
+    )
 
 
 def load_robustness(folder: Path) -> dict[int, dict[str, Any]]:
@@ -322,6 +415,6 @@ def run_all(
 
 __all__ = [
     "DEFAULT_TREE", "Job", "clean_scans", "corruption_errors", "default_tree", "evaluate_run", "level_miou",
-    "load_robustness", "mce", "mrr", "plan", "read_robustness", "require_checkpoints", "resilience_rates",
-    "robustness_path", "run_all", "tree_digest", "tree_name", "unscored",
+    "load_robustness", "mce", "mrr", "paired_differences", "plan", "read_robustness", "require_checkpoints",
+    "resilience_rates", "robustness_path", "run_all", "tree_digest", "tree_name", "unscored",
 ]  # fmt: skip

@@ -26,6 +26,9 @@ weather). Two statistics are built on them (issue #12):
 * *Weather drop* ``mIoU_w(target) - mIoU(clear target over the same streets)`` per seed: target scan
   ``j`` is clear-target scan ``j`` after the weather, so the pair differs by the weather alone; it is
   bootstrapped over seeds and streets, each drawn street counting in both terms.
+
+The bootstrap itself (:func:`bootstrap_counts`) works on per-scan IoU counts, so the robustness records,
+which keep those counts and no matrices per scan (:mod:`stfbench.robustness`), get the same intervals.
 """
 
 from __future__ import annotations
@@ -72,8 +75,8 @@ class Cell:
 
 @dataclass(frozen=True)
 class Difference:
-    """Mean paired difference (percentage points) with its 95 % interval (a bootstrap, or a paired t interval
-    for metrics kept per seed only) and P(improvement)."""
+    """Mean paired difference (percentage points) with its 95 % hierarchical bootstrap interval and
+    P(improvement)."""
 
     mean: float
     low: float
@@ -175,35 +178,6 @@ def paired_difference(
                       seed, common, scale=100.0)  # fmt: skip
 
 
-def paired_seed_difference(method: Cell, baseline: Cell, lower_is_better: bool = False) -> Difference:
-    """``method - baseline`` over their common seeds with a paired t interval (95 %), for metrics that are
-    kept per seed only (the robustness records: :mod:`stfbench.robustness`).
-
-    With ``d_k`` the per-seed differences, ``n`` seeds, ``s`` their sample sd: ``mean(d) -/+ t_{0.975,
-    n-1} s / sqrt(n)``; ``P(improvement)`` is ``P(T > 0)`` for ``T ~ mean(d) + s / sqrt(n) t_{n-1}`` (the
-    t posterior of the mean under a flat prior), or ``P(T < 0)`` where lower is better. One seed gives no
-    interval (NaN)."""
-    from scipy import stats as sps
-
-    at = dict(zip(baseline.seeds, baseline.values, strict=True))
-    common = [k for k in method.seeds if k in at]
-    d = np.array([v - at[k] for k, v in zip(method.seeds, method.values, strict=True) if k in at])
-    if not len(d):
-        return Difference(math.nan, math.nan, math.nan, math.nan, ())
-    mean = float(d.mean())
-    if len(d) < 2:
-        return Difference(mean, math.nan, math.nan, math.nan, tuple(common))
-    se = float(d.std(ddof=1)) / math.sqrt(len(d))
-    if se == 0:
-        low = high = mean
-        p_up = 1.0 if mean > 0 else 0.0 if mean < 0 else 0.5
-    else:
-        half = float(sps.t.ppf(0.975, len(d) - 1)) * se
-        low, high = mean - half, mean + half
-        p_up = float(sps.t.cdf(mean / se, len(d) - 1))
-    return Difference(mean, low, high, 1.0 - p_up if lower_is_better else p_up, tuple(common))
-
-
 def resilience(runs: Runs, reference: str, protocol: str = "semantickitti") -> Cell:
     """Per seed ``mIoU_target / mIoU_reference`` (a ratio, not percent), ``reference`` ``in_domain`` or
     ``clear_target`` (module docstring); empty where a record lacks the part."""
@@ -270,20 +244,37 @@ def _bootstrap(
     seeds: Sequence[int],
     scale: float = 1.0,
 ) -> Difference:
+    """:func:`bootstrap_counts` of ``(S, N_g, C, C)`` stacks of per-scan matrices."""
+    counts = [[iou_counts(a) for a in g] for g in groups]
+    return bootstrap_counts(counts, statistic, protocol, subset, reps, seed, seeds, scale)
+
+
+def bootstrap_counts(
+    groups: Sequence[Sequence[np.ndarray]],
+    statistic: Callable[[list[list[np.ndarray]]], np.ndarray],
+    protocol: str,
+    subset: bool,
+    reps: int,
+    seed: int,
+    seeds: Sequence[int],
+    scale: float = 1.0,
+    lower_is_better: bool = False,
+) -> Difference:
     """The point value and the hierarchical bootstrap of ``statistic``, averaged over seeds.
 
-    ``groups[g][j]`` is an ``(S, N_g, C, C)`` stack of per-scan matrices; the arrays of a group are
-    evaluated on the same scans, so they share each draw of scans. Every draw picks ``S`` seeds with
-    replacement (one pick for all groups), then for each group and picked seed ``N_g`` scans with
-    replacement; ``statistic`` gets the ``(..., S)`` mIoUs ``m[g][j]`` of the resampled sums.
+    ``groups[g][j]`` is an ``(S, N_g, 3, C)`` stack of per-scan :func:`~stfbench.metrics.iou_counts`; the
+    arrays of a group are evaluated on the same scans, so they share each draw of scans. Every draw picks
+    ``S`` seeds with replacement (one pick for all groups), then for each group and picked seed ``N_g``
+    scans with replacement; ``statistic`` gets the ``(..., S)`` mIoUs ``m[g][j]`` of the resampled sums.
+    ``P(improvement)`` is the share of draws above zero, or below it where ``lower_is_better``.
     """
     if any(g[0].shape[1] == 0 for g in groups):  # no scan of this weather
         return Difference(math.nan, math.nan, math.nan, math.nan, tuple(seeds))
-    point = float(np.mean(statistic([[mean_iou(a.sum(1), protocol, subset) for a in g] for g in groups])))
+    point = float(np.mean(statistic([[mean_iou_of_counts(a.sum(1), protocol, subset) for a in g] for g in groups])))
     rng = np.random.default_rng(seed)
     s = groups[0][0].shape[0]
-    shape = groups[0][0].shape[2:]
-    flat = [[iou_counts(a).reshape(-1, 3 * shape[-1]).astype(np.float64) for a in g] for g in groups]  # (S*N, 3C)
+    classes = groups[0][0].shape[-1]
+    flat = [[np.asarray(a).reshape(-1, 3 * classes).astype(np.float64) for a in g] for g in groups]  # (S*N, 3C)
     draws = []
     for start in range(0, reps, 100):  # 100 draws at a time
         r = min(100, reps - start)
@@ -298,9 +289,11 @@ def _bootstrap(
             # (r * S, S * N) counts with the scans' (S * N, 3C) IoU counts, exact (integers in float64)
             counts = np.zeros((r, s, s, n))
             counts[np.arange(r)[:, None], np.arange(s)[None, :], picked] = weights
-            sums = [(counts.reshape(r * s, s * n) @ a).reshape(r, s, 3, shape[-1]) for a in g]
+            sums = [(counts.reshape(r * s, s * n) @ a).reshape(r, s, 3, classes) for a in g]
             mious.append([mean_iou_of_counts(m, protocol, subset) for m in sums])
-        draws.append(statistic(mious).mean(1))
+        with np.errstate(invalid="ignore", divide="ignore"):
+            draws.append(statistic(mious).mean(1))
     draws = np.concatenate(draws)
     low, high = np.nanpercentile(draws, [2.5, 97.5])
-    return Difference(scale * point, scale * float(low), scale * float(high), float(np.mean(draws > 0)), tuple(seeds))
+    better = np.mean(draws < 0) if lower_is_better else np.mean(draws > 0)
+    return Difference(scale * point, scale * float(low), scale * float(high), float(better), tuple(seeds))

@@ -1,6 +1,7 @@
 """The robustness table (``stfbench table robustness``): one row per method of the ``compare`` study, a
 column per corruption, mCE and mRR (:mod:`stfbench.robustness` gives the formulas), mean ± sample sd over
-seeds, with paired t intervals against the baseline (``Source-only``), in Markdown, LaTeX, CSV and JSON.
+seeds, with the paired differences of mCE and mRR against the baseline (``Source-only``) and their
+hierarchical bootstrap intervals (seeds, then scans), in Markdown, LaTeX, CSV and JSON.
 
 Three blocks: corruption errors ``CE_i`` with mCE and mRR (the Robo3D summary); each corruption's mIoU
 (mean of its severities) beside the clean mIoU; resilience rates ``RR_i``. The JSON also holds every
@@ -21,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import StfbenchError
-from ..stats import Cell, Difference, paired_seed_difference
+from ..stats import Cell, Difference
 from ..studies import STUDIES, Study
 from .render import _pm, _tex_block, seeds_text
 
@@ -118,8 +119,6 @@ def build(
                             "evaluate them again with `stfbench robustness --force`")  # fmt: skip
     corruptions = list(first["levels"])
     severities = list(first["levels"][corruptions[0]])
-    base_mce = _cell({k: rb.mce(r, r, protocol) for k, r in base[2].items()})  # 100 % by definition
-    base_mrr = _cell({k: rb.mrr(r, protocol) for k, r in base[2].items()})
     lines = []
     for label, variant, recs in rows:
         ce = {k: rb.corruption_errors(r, base[2][k], protocol) for k, r in recs.items()}
@@ -129,12 +128,13 @@ def build(
         level = {k: {(c, s): rb.level_miou(r, c, s, protocol) for c in corruptions for s in severities}
                  for k, r in recs.items()}  # fmt: skip
         is_base = label == study.baseline
+        mce_diff, mrr_diff = (None, None) if is_base else rb.paired_differences(recs, base[2], protocol)
         lines.append(RobustLine(
             label, variant, _cell({k: rb.level_miou(r, protocol=protocol) for k, r in recs.items()}),
             {c: _cell({k: v[c] for k, v in ce.items()}) for c in corruptions}, mce,
-            None if is_base else paired_seed_difference(mce, base_mce, lower_is_better=True),
+            mce_diff,
             {c: _cell({k: v[c] for k, v in rr.items()}) for c in corruptions}, mrr,
-            None if is_base else paired_seed_difference(mrr, base_mrr),
+            mrr_diff,
             {c: _cell({k: float(np.mean([v[c, s] for s in severities])) for k, v in level.items()})
              for c in corruptions},
             {(c, s): _cell({k: v[c, s] for k, v in level.items()}) for c in corruptions for s in severities},
@@ -194,7 +194,8 @@ def caption(t: RobustnessTable) -> str:
         f"(tree seed {t.tree['seed']}, digest {t.tree['digest']}). CE_i = Σ_l (1 − mIoU_l) / Σ_l (1 − mIoU_l of "
         f"{t.baseline}, same seed), mCE its mean over corruptions (lower is better; {t.baseline} is 100); "
         "RR_i = mean_l mIoU_l / clean mIoU, mRR its mean (higher is better); in %. Δ: paired difference "
-        f"against {t.baseline} over seeds with its 95 % t interval; ▲ better / ▼ worse only where it excludes 0"
+        f"against {t.baseline} with its 95 % hierarchical paired bootstrap interval (seeds, then scans, the same "
+        "scans at every level); ▲ better / ▼ worse only where it excludes 0"
     )
 
 
@@ -244,7 +245,7 @@ def _d(d: Difference | None) -> dict[str, Any] | None:
         return None
     num = lambda x: None if math.isnan(x) else x  # noqa: E731
     return {"mean": num(d.mean), "ci_low": num(d.low), "ci_high": num(d.high), "p_improvement": num(d.p_improvement),
-            "seeds": list(d.seeds), "interval": "paired t, 95 %"}  # fmt: skip
+            "seeds": list(d.seeds), "interval": "hierarchical paired bootstrap, 95 %"}  # fmt: skip
 
 
 def as_json(t: RobustnessTable) -> dict[str, Any]:
