@@ -39,3 +39,27 @@ def test_commands_run_where_home_cannot_be_written():
     for args in (["--help"], ["methods"], ["presets"]):
         proc = subprocess.run([sys.executable, "-m", "stfbench", *args], capture_output=True, text=True, env=env)
         assert proc.returncode == 0 and "Traceback" not in proc.stderr, proc.stderr
+
+
+def test_the_cache_lock_makes_processes_take_turns(tmp_path):
+    """Two processes that hold the same cache lock write their begin and end marks one after the other,
+    never interleaved; the second waits (it is not refused) and its turn starts after the first's ends."""
+    script = (  # both wait until both are ready, so that they ask for the lock together
+        "import sys, time\n"
+        "from pathlib import Path\n"
+        "from stfbench import paths\n"
+        "log = Path(sys.argv[1])\n"
+        "(log.parent / f'ready-{sys.argv[2]}').touch()\n"
+        "while len(list(log.parent.glob('ready-*'))) < 2: time.sleep(0.01)\n"
+        "with paths.cache_lock('turns'):\n"
+        "    with open(sys.argv[1], 'a') as log:\n"
+        "        log.write(f'begin {sys.argv[2]}\\n'); log.flush(); time.sleep(0.5)\n"
+        "        log.write(f'end {sys.argv[2]}\\n')\n"
+    )
+    env = {**os.environ, "STFBENCH_CACHE": str(tmp_path / "cache")}
+    log = tmp_path / "log.txt"
+    procs = [subprocess.Popen([sys.executable, "-c", script, str(log), name], env=env) for name in ("a", "b")]
+    assert [p.wait(timeout=120) for p in procs] == [0, 0]
+    lines = log.read_text().split()
+    first, second = lines[1], lines[5]
+    assert lines == ["begin", first, "end", first, "begin", second, "end", second] and {first, second} == {"a", "b"}
