@@ -177,6 +177,27 @@ def _fake(seed: int, variant: str, clean: float, fog: list[float]) -> dict:
             **_record(clean, {"fog": fog})}  # fmt: skip
 
 
+def test_a_damaged_robustness_record_is_one_line_naming_the_file_and_what_is_wrong(tmp_path):
+    from stfbench.records import write_record
+
+    good = _fake(0, "dropout", 0.9, [0.8] * 3)
+    damages = {
+        "scan_ids (a list)": {**good, "scan_ids": 7},
+        "clean (confusion, scan_counts of every scan)": {**good, "clean": [1, 2]},
+        "levels (corruption -> severity -> confusion, scan_counts of every scan)": {
+            **good, "levels": {"fog": {"light": {**good["levels"]["fog"]["light"], "scan_counts": [[0]]}}}},
+        "tree.digest": {**good, "tree": {}},
+    }  # fmt: skip
+    write_record(tmp_path / "good.json", good)
+    assert rb.read_robustness(tmp_path / "good.json") == good
+    for k, (what, record) in enumerate(damages.items()):
+        path = tmp_path / f"bad{k}.json"
+        write_record(path, record)
+        with pytest.raises(StfbenchError) as err:
+            rb.read_robustness(path)
+        assert str(err.value) == f"{path}: a damaged robustness record (missing or malformed: {what})"
+
+
 def test_ce_pairs_each_seed_with_the_baselines_run_of_that_seed_and_names_unpaired_seeds(tmp_path):
     from stfbench.records import write_record
     from stfbench.tables import robustness as table

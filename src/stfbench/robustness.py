@@ -187,7 +187,9 @@ _KEYS = ("run_hash", "config", "tree", "scan_ids", "clean", "levels")
 
 
 def _part(entry: Any, scans: int) -> bool:
-    counts = entry.get("scan_counts") if isinstance(entry, dict) else None
+    if not isinstance(entry, dict):
+        return False
+    counts = entry.get("scan_counts")
     return isinstance(entry.get("confusion"), list) and isinstance(counts, list) and len(counts) == scans
 
 
@@ -196,14 +198,17 @@ def read_robustness(path: Path) -> dict[str, Any]:
     record = read_complete(path, FORMAT, "robustness record")
     missing = [k for k in _KEYS if k not in record]
     if not missing:
-        levels, config, n = record["levels"], record["config"], len(record["scan_ids"] or ())
+        levels, config, ids = record["levels"], record["config"], record["scan_ids"]
         if not isinstance(config, dict) or not {"seed", "variant", "preset"} <= set(config):
             missing.append("config (seed, variant, preset)")
         if not isinstance(record["tree"], dict) or "digest" not in record["tree"]:
             missing.append("tree.digest")
-        if not _part(record["clean"], n):
+        n = len(ids) if isinstance(ids, list) else -1
+        if n < 0:
+            missing.append("scan_ids (a list)")  # the parts' per-scan counts cannot be checked without it
+        elif not _part(record["clean"], n):
             missing.append("clean (confusion, scan_counts of every scan)")
-        if (
+        if n >= 0 and (
             not isinstance(levels, dict)
             or not levels
             or not all(isinstance(v, dict) and v and all(_part(e, n) for e in v.values()) for v in levels.values())
