@@ -50,7 +50,8 @@ def test_the_cache_lock_makes_processes_take_turns(tmp_path):
         "from stfbench import paths\n"
         "log = Path(sys.argv[1])\n"
         "(log.parent / f'ready-{sys.argv[2]}').touch()\n"
-        "while len(list(log.parent.glob('ready-*'))) < 2: time.sleep(0.01)\n"
+        "deadline = time.monotonic() + 60\n"
+        "while len(list(log.parent.glob('ready-*'))) < 2 and time.monotonic() < deadline: time.sleep(0.01)\n"
         "with paths.cache_lock('turns'):\n"
         "    with open(sys.argv[1], 'a') as log:\n"
         "        log.write(f'begin {sys.argv[2]}\\n'); log.flush(); time.sleep(0.5)\n"
@@ -59,7 +60,11 @@ def test_the_cache_lock_makes_processes_take_turns(tmp_path):
     env = {**os.environ, "STFBENCH_CACHE": str(tmp_path / "cache")}
     log = tmp_path / "log.txt"
     procs = [subprocess.Popen([sys.executable, "-c", script, str(log), name], env=env) for name in ("a", "b")]
-    assert [p.wait(timeout=120) for p in procs] == [0, 0]
+    try:
+        assert [p.wait(timeout=120) for p in procs] == [0, 0]
+    finally:
+        for p in procs:
+            p.kill()  # a no-op for a process that has ended
     lines = log.read_text().split()
     first, second = lines[1], lines[5]
     assert lines == ["begin", first, "end", first, "begin", second, "end", second] and {first, second} == {"a", "b"}

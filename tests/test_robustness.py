@@ -3,6 +3,7 @@ evaluated on it with no training, mCE and mRR as their equations say, the table 
 
 from __future__ import annotations
 
+import copy
 import json
 from dataclasses import replace
 
@@ -34,6 +35,26 @@ def _record(clean: float, levels: dict[str, list[float]], scans: int = 2) -> dic
     sev = ("light", "moderate", "heavy")
     return {"scan_ids": [f"s{j}" for j in range(scans)], "clean": part(clean),
             "levels": {c: dict(zip(sev, map(part, v), strict=True)) for c, v in levels.items()}}  # fmt: skip
+
+
+def _varied(seed: int, levels: dict[str, int], scans: int = 6, unchanged: bool = False) -> dict:
+    """A record whose scans differ from each other: random per-scan matrices (``cm[gt, pred]``), the
+    summed matrix their sum; with ``unchanged`` every level holds the clean scans' matrices."""
+    from stfbench.metrics import iou_counts
+
+    rng = np.random.default_rng(seed)
+
+    def part(clean: list | None = None) -> dict:
+        cms = clean or [np.diag(rng.integers(50, 500, 19)) + rng.integers(0, 60, (19, 19)) for _ in range(scans)]
+        return {"confusion": sum(cms).tolist(), "scan_counts": iou_counts(np.stack(cms)).tolist(), "_cms": cms}
+
+    clean = part()
+    record = {"scan_ids": [f"s{j}" for j in range(scans)], "clean": clean, "levels": {
+        c: {s: part(clean["_cms"] if unchanged else None) for s in ("light", "moderate", "heavy")[:n]}
+        for c, n in levels.items()}}  # fmt: skip
+    for entry in [record["clean"], *(e for v in record["levels"].values() for e in v.values())]:
+        entry.pop("_cms", None)
+    return record
 
 
 def test_ce_and_rr_are_robo3ds_ratios_and_the_baseline_scores_100():
@@ -69,12 +90,16 @@ def test_the_intervals_resample_seeds_and_scans_and_say_which_way_is_better():
     assert ce.mean == pytest.approx(100 * np.mean([rb.mce(better[k], base[k]) for k in (0, 1)]) - 100)
     assert rr.mean == pytest.approx(100 * np.mean([rb.mrr(better[k]) - rb.mrr(base[k]) for k in (0, 1)]))
     assert ce.high < 0 and ce.p_improvement == 1.0 and rr.low > 0 and rr.p_improvement == 1.0  # lower mCE is better
-    # one good and one bad scan: the scan draw spreads the interval, and the point is the summed scans'
-    mixed = {k: _record(0.9, {"fog": [0.9, 0.85, 0.8], "snow": [0.9] * 3}) for k in (0, 1)}
-    for k in (0, 1):
-        mixed[k]["levels"]["fog"]["heavy"]["scan_counts"][1] = base[k]["levels"]["fog"]["heavy"]["scan_counts"][0]
-    ce_mixed, _ = rb.paired_differences(mixed, base)
-    assert ce_mixed.low < ce_mixed.high and ce_mixed.mean > ce.mean
+    # scans that differ: a draw that paired the levels, the seeds or the two models apart would show
+    base = {k: _varied(k, {"fog": 3, "snow": 3}) for k in (0, 1)}
+    ce, rr = rb.paired_differences(copy.deepcopy(base), base)
+    assert (ce.mean, ce.low, ce.high, rr.mean, rr.low, rr.high) == (0.0,) * 6
+    spread, _ = rb.paired_differences(base, {k: _varied(k + 5, {"fog": 3, "snow": 3}) for k in (0, 1)})
+    assert spread.low < spread.mean < spread.high  # other models on scans that differ: the draws spread
+    unchanged = {k: _varied(k, {"fog": 3, "snow": 3}, unchanged=True) for k in (0, 1)}  # every level = its clean
+    twin = {k: _varied(k + 2, {"fog": 3, "snow": 3}, unchanged=True) for k in (0, 1)}  # scans, scan by scan
+    _, rr = rb.paired_differences(unchanged, twin)  # both RR 100 % in every draw that keeps scan j with scan j
+    assert (rr.mean, rr.low, rr.high) == (0.0, 0.0, 0.0)
     other = {k: {**_record(0.9, {"fog": [0.8] * 3, "snow": [0.8] * 3}), "scan_ids": ["a", "b"]} for k in (0, 1)}
     with pytest.raises(StfbenchError, match="seed 0: the model and the baseline were evaluated on different scans"):
         rb.paired_differences(other, base)
@@ -160,10 +185,11 @@ def test_a_record_of_the_older_format_is_evaluated_again_unless_it_is_another_ru
     path = root / "results/robustness/synthetic-kitti-c/tiny/dropout/seed1.json"
     kept = json.loads(path.read_text())
     older = {k: v for k, v in kept.items() if k != "scan_ids"} | {"format": "stfbench-robustness/1"}
-    path.write_text(json.dumps({**older, "run_hash": "another-run"}))
     capsys.readouterr()
-    assert main(args) == 2  # never replaced without --force, whatever its format
-    assert "robustness records of another run or tree exist where these would be written" in capsys.readouterr().err
+    for other in ({"run_hash": "another-run"}, {"tree": {**older["tree"], "digest": "another-tree"}}):
+        path.write_text(json.dumps({**older, **other}))
+        assert main(args) == 2  # never replaced without --force, whatever its format
+        assert "robustness records of another run or tree exist where these would" in capsys.readouterr().err
     path.write_text(json.dumps(older))  # the same run's, without per-scan counts: evaluated again
     assert main(args) == 0
     assert "5 evaluated before, 1 to evaluate" in capsys.readouterr().out

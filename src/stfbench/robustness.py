@@ -143,8 +143,9 @@ def plan(
             same = existing["run_hash"] == run["config_hash"] and existing["tree"].get("digest") == digest
             (done if same else conflicts).append(path)
             continue
-        if not force and _older_run(path) not in (None, run["config_hash"]):
-            conflicts.append(path)  # an older record of another run: replaced only with force, as any other
+        older = None if force else _older(path)
+        if older is not None and older != (run["config_hash"], digest):
+            conflicts.append(path)  # an older record of another run or tree: replaced only with force, as any other
             continue
         todo.append(_job(label, run, name, out, checkpoints))
     if conflicts:
@@ -169,9 +170,15 @@ def require_checkpoints(jobs: Sequence[Job]) -> None:
 
 def unscored(study_runs: Sequence[tuple[str, Mapping[str, Any]]], name: str, out: Path, checkpoints: Path) -> list[Job]:
     """The runs with no robustness record of any tree named ``name`` yet: what needs a checkpoint whatever
-    the tree's digest turns out to be (checked before a tree is written, which takes minutes)."""
-    jobs = [_job(label, run, name, out, checkpoints) for label, run in study_runs]
-    return [j for j in jobs if _standing(j.record) is None]
+    the tree's digest turns out to be (checked before a tree is written, which takes minutes). A record
+    of another run, of any format, is left for :func:`plan` to refuse."""
+    todo = []
+    for label, run in study_runs:
+        job = _job(label, run, name, out, checkpoints)
+        older = _older(job.record)
+        if _standing(job.record) is None and (older is None or older[0] == run["config_hash"]):
+            todo.append(job)
+    return todo
 
 
 def _job(label: str, run: Mapping[str, Any], name: str, out: Path, checkpoints: Path) -> Job:
@@ -228,15 +235,20 @@ def _standing(path: Path) -> dict[str, Any] | None:
         return None
 
 
-def _older_run(path: Path) -> str | None:
-    """The run hash of a complete record of an older format at ``path`` (None where there is none)."""
+def _older(path: Path) -> tuple[str, str | None] | None:
+    """``(run hash, tree digest)`` of a complete robustness record of an older format at ``path`` (None
+    where there is none): evaluated again if it is of the same run and tree, else never replaced without
+    ``force``, as a record of this format."""
     try:
         record = json.loads(Path(path).read_text())
     except (OSError, ValueError):
         return None
     if not isinstance(record, dict) or record.get("status") != "complete" or record.get("format") == FORMAT:
         return None
-    return str(record.get("run_hash")) if str(record.get("format", "")).startswith("stfbench-robustness/") else None
+    if not str(record.get("format", "")).startswith("stfbench-robustness/"):
+        return None
+    tree = record.get("tree")
+    return str(record.get("run_hash")), tree.get("digest") if isinstance(tree, dict) else None
 
 
 def evaluate_run(job: Job, tree: CorruptedTree, digest: str, device: str = "cpu", progress=None) -> dict[str, Any]:
@@ -362,6 +374,10 @@ def paired_differences(
         if records[k]["scan_ids"] != baseline[k]["scan_ids"]:
             raise StfbenchError(f"seed {k}: the model and the baseline were evaluated on different scans")
     levels = [(c, s) for c, severities in baseline[common[0]]["levels"].items() for s in severities]
+    for k in common:
+        for recs in (records, baseline):
+            if [(c, s) for c, severities in recs[k]["levels"].items() for s in severities] != levels:
+                raise StfbenchError(f"seed {k}: the model and the baseline were evaluated on different levels")
     parts = [(None, None), *levels]
 
     def stacks(recs: Mapping[int, Mapping[str, Any]]) -> list[np.ndarray]:  # per part, (S, N, 3, C)
