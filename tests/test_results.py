@@ -23,21 +23,28 @@ def regenerated():
     return {name: build(name, RUNS, "cpu") for name in TABLES}
 
 
+@pytest.fixture(scope="module")
+def robustness_markdown() -> str | None:
+    """The robustness table's Markdown from the committed records (None until they are committed)."""
+    if not (REPO / "results" / "robustness").is_dir():
+        return None
+    from stfbench.tables import robustness
+
+    return robustness.markdown(robustness.build(REPO / "results" / "robustness", "cpu", runs_dir=RUNS))
+
+
 @pytest.mark.parametrize("name", list(TABLES))
 def test_committed_tables_regenerate_from_the_committed_records(regenerated, name):
     for fmt, ext in (("markdown", "md"), ("latex", "tex"), ("csv", "csv"), ("json", "json")):
         assert (TABLES_DIR / f"{name}.{ext}").read_text() == render(regenerated[name], fmt), f"{name}.{ext}"
 
 
-def test_the_readme_shows_the_committed_robustness_table_once_its_records_are_committed():
+def test_the_readme_shows_the_committed_robustness_table_once_its_records_are_committed(robustness_markdown):
     held = readme.block((REPO / "README.md").read_text(), "robustness")
-    if not (REPO / "results" / "robustness").is_dir():
+    if robustness_markdown is None:
         assert held.strip() == ""  # nothing measured, nothing shown
         return
-    from stfbench.tables import robustness
-
-    measured = robustness.markdown(robustness.build(REPO / "results" / "robustness", "cpu", runs_dir=RUNS))
-    assert held.strip() == measured.strip(), "README's robustness table is stale: run `nox -s results`"
+    assert held.strip() == robustness_markdown.strip(), "README's robustness table is stale: run `nox -s results`"
 
 
 @pytest.mark.parametrize("name", list(TABLES))
@@ -79,12 +86,13 @@ def test_every_committed_record_is_complete_and_from_a_committed_commit():
     assert all(len(r["environment"]["git_commit"].split("+")[0]) == 40 for r in records)
 
 
-def test_every_interval_the_readme_quotes_is_in_a_committed_table(regenerated):
-    """The README's prose quotes differences like ``+2.39 [+1.21, +3.46]``; each must be measured."""
+def test_every_interval_the_readme_quotes_is_in_a_committed_table(regenerated, robustness_markdown):
+    """The README's prose quotes differences like ``+2.39 [+1.21, +3.46]`` (or the robustness table's
+    ``+8.5 [+6.9, +10.4]``); each must be measured."""
     readme = (REPO / "README.md").read_text()
     prose = readme[readme.index("**What reproduces and what does not") :]
-    quoted = re.findall(r"[+-]\d+\.\d\d \[[+-]\d+\.\d\d, [+-]\d+\.\d\d\]", prose)
-    tables = "".join(render(group, "markdown") for group in regenerated.values())
+    quoted = re.findall(r"[+-]\d+\.\d\d? \[[+-]\d+\.\d\d?, [+-]\d+\.\d\d?\]", prose)
+    tables = "".join(render(group, "markdown") for group in regenerated.values()) + (robustness_markdown or "")
     assert quoted and [q for q in quoted if q not in tables] == []
 
 
