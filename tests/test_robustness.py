@@ -44,17 +44,16 @@ def _varied(seed: int, levels: dict[str, int], scans: int = 6, unchanged: bool =
 
     rng = np.random.default_rng(seed)
 
-    def part(clean: list | None = None) -> dict:
-        cms = clean or [np.diag(rng.integers(50, 500, 19)) + rng.integers(0, 60, (19, 19)) for _ in range(scans)]
-        return {"confusion": sum(cms).tolist(), "scan_counts": iou_counts(np.stack(cms)).tolist(), "_cms": cms}
+    def matrices() -> list[np.ndarray]:
+        return [np.diag(rng.integers(50, 500, 19)) + rng.integers(0, 60, (19, 19)) for _ in range(scans)]
 
-    clean = part()
-    record = {"scan_ids": [f"s{j}" for j in range(scans)], "clean": clean, "levels": {
-        c: {s: part(clean["_cms"] if unchanged else None) for s in ("light", "moderate", "heavy")[:n]}
+    def part(cms: list[np.ndarray]) -> dict:
+        return {"confusion": sum(cms).tolist(), "scan_counts": iou_counts(np.stack(cms)).tolist()}
+
+    clean = matrices()
+    return {"scan_ids": [f"s{j}" for j in range(scans)], "clean": part(clean), "levels": {
+        c: {s: part(clean if unchanged else matrices()) for s in ("light", "moderate", "heavy")[:n]}
         for c, n in levels.items()}}  # fmt: skip
-    for entry in [record["clean"], *(e for v in record["levels"].values() for e in v.values())]:
-        entry.pop("_cms", None)
-    return record
 
 
 def test_ce_and_rr_are_robo3ds_ratios_and_the_baseline_scores_100():
@@ -103,6 +102,8 @@ def test_the_intervals_resample_seeds_and_scans_and_say_which_way_is_better():
     other = {k: {**_record(0.9, {"fog": [0.8] * 3, "snow": [0.8] * 3}), "scan_ids": ["a", "b"]} for k in (0, 1)}
     with pytest.raises(StfbenchError, match="seed 0: the model and the baseline were evaluated on different scans"):
         rb.paired_differences(other, base)
+    with pytest.raises(StfbenchError, match="the model and the baseline were evaluated on different levels"):
+        rb.paired_differences({k: _varied(k, {"fog": 3}) for k in (0, 1)}, base)
 
 
 @pytest.fixture(scope="module")
@@ -193,8 +194,8 @@ def test_a_record_of_the_older_format_is_evaluated_again_unless_it_is_another_ru
     path.write_text(json.dumps(older))  # the same run's, without per-scan counts: evaluated again
     assert main(args) == 0
     assert "5 evaluated before, 1 to evaluate" in capsys.readouterr().out
-    assert json.loads(path.read_text()) == {**kept, "seconds": json.loads(path.read_text())["seconds"],
-                                            "environment": json.loads(path.read_text())["environment"]}  # fmt: skip
+    again = json.loads(path.read_text())  # the same record, but for its own clock and environment
+    assert again == {**kept, "seconds": again["seconds"], "environment": again["environment"]}
 
 
 def _fake(seed: int, variant: str, clean: float, fog: list[float]) -> dict:

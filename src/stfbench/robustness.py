@@ -175,8 +175,10 @@ def unscored(study_runs: Sequence[tuple[str, Mapping[str, Any]]], name: str, out
     todo = []
     for label, run in study_runs:
         job = _job(label, run, name, out, checkpoints)
-        older = _older(job.record)
-        if _standing(job.record) is None and (older is None or older[0] == run["config_hash"]):
+        if _standing(job.record) is not None:
+            continue
+        older = _older(job.record)  # read only where no record of this format stands
+        if older is None or older[0] == run["config_hash"]:
             todo.append(job)
     return todo
 
@@ -373,11 +375,13 @@ def paired_differences(
     for k in common:
         if records[k]["scan_ids"] != baseline[k]["scan_ids"]:
             raise StfbenchError(f"seed {k}: the model and the baseline were evaluated on different scans")
-    levels = [(c, s) for c, severities in baseline[common[0]]["levels"].items() for s in severities]
-    for k in common:
-        for recs in (records, baseline):
-            if [(c, s) for c, severities in recs[k]["levels"].items() for s in severities] != levels:
-                raise StfbenchError(f"seed {k}: the model and the baseline were evaluated on different levels")
+
+    def pairs(record: Mapping[str, Any]) -> list[tuple[str, str]]:  # its (corruption, severity) levels
+        return [(c, s) for c, severities in record["levels"].items() for s in severities]
+
+    levels = pairs(baseline[common[0]])
+    if any(pairs(recs[k]) != levels for k in common for recs in (records, baseline)):
+        raise StfbenchError("the model and the baseline were evaluated on different levels")
     parts = [(None, None), *levels]
 
     def stacks(recs: Mapping[int, Mapping[str, Any]]) -> list[np.ndarray]:  # per part, (S, N, 3, C)

@@ -27,8 +27,9 @@ weather). Two statistics are built on them (issue #12):
   ``j`` is clear-target scan ``j`` after the weather, so the pair differs by the weather alone; it is
   bootstrapped over seeds and streets, each drawn street counting in both terms.
 
-The bootstrap itself (:func:`bootstrap_counts`) works on per-scan IoU counts, so the robustness records,
-which keep those counts and no matrices per scan (:mod:`stfbench.robustness`), get the same intervals.
+The bootstrap itself (:func:`bootstrap_counts`) works on per-scan IoU counts (:func:`~stfbench.metrics.iou_counts`
+of the matrices), so the robustness records, which keep those counts and no matrices per scan
+(:mod:`stfbench.robustness`), get the same intervals.
 """
 
 from __future__ import annotations
@@ -172,10 +173,9 @@ def paired_difference(
 ) -> Difference:
     """``method - baseline`` in mIoU percentage points over their common seeds (module docstring)."""
     common = _common(method, baseline, ("target",))
-    a = np.stack([method.matrices(k, weather) for k in common])
-    b = np.stack([baseline.matrices(k, weather) for k in common])
-    return _bootstrap([[a, b]], lambda m: m[0][0] - m[0][1], protocol, weather != ALL, reps,
-                      seed, common, scale=100.0)  # fmt: skip
+    a, b = (iou_counts(np.stack([r.matrices(k, weather) for k in common])) for r in (method, baseline))
+    return bootstrap_counts([[a, b]], lambda m: m[0][0] - m[0][1], protocol, weather != ALL, reps,
+                            seed, common, scale=100.0)  # fmt: skip
 
 
 def resilience(runs: Runs, reference: str, protocol: str = "semantickitti") -> Cell:
@@ -192,14 +192,14 @@ def paired_resilience_difference(
 ) -> Difference:
     """``rho_method - rho_baseline`` over the common seeds, in ratio units (module docstring)."""
     common = _common(method, baseline, ("target", reference))
-    groups = [[np.stack([r.matrices(k, ALL, part) for k in common]) for r in (method, baseline)]
+    groups = [[iou_counts(np.stack([r.matrices(k, ALL, part) for k in common])) for r in (method, baseline)]
               for part in ("target", reference)]  # fmt: skip
 
     def ratio(m):
         with np.errstate(invalid="ignore", divide="ignore"):
             return m[0][0] / m[1][0] - m[0][1] / m[1][1]
 
-    return _bootstrap(groups, ratio, protocol, False, reps, seed, common)
+    return bootstrap_counts(groups, ratio, protocol, False, reps, seed, common)
 
 
 def weather_drop(runs: Runs, weather: str = ALL, protocol: str = "semantickitti", reps: int = REPS, seed: int = 0):
@@ -216,8 +216,8 @@ def weather_drop(runs: Runs, weather: str = ALL, protocol: str = "semantickitti"
     ]
     if len(sizes) > 1:  # streets differ between seeds: no stacked bootstrap
         return _cell(values, runs.seeds), None
-    groups = [[np.stack([t for t, _ in pairs]), np.stack([c for _, c in pairs])]]
-    diff = _bootstrap(groups, lambda m: m[0][0] - m[0][1], protocol, subset, reps, seed, runs.seeds, scale=100.0)
+    groups = [[iou_counts(np.stack([t for t, _ in pairs])), iou_counts(np.stack([c for _, c in pairs]))]]
+    diff = bootstrap_counts(groups, lambda m: m[0][0] - m[0][1], protocol, subset, reps, seed, runs.seeds, scale=100.0)
     return _cell(values, runs.seeds), diff
 
 
@@ -232,21 +232,6 @@ def _common(method: Runs, baseline: Runs, parts: Sequence[str]) -> list[int]:
                 raise StfbenchError(f"{method.label} and {baseline.label}, seed {k}: evaluated on different "
                                     f"{part.replace('_', ' ')} scans")  # fmt: skip
     return common
-
-
-def _bootstrap(
-    groups: Sequence[Sequence[np.ndarray]],
-    statistic: Callable[[list[list[np.ndarray]]], np.ndarray],
-    protocol: str,
-    subset: bool,
-    reps: int,
-    seed: int,
-    seeds: Sequence[int],
-    scale: float = 1.0,
-) -> Difference:
-    """:func:`bootstrap_counts` of ``(S, N_g, C, C)`` stacks of per-scan matrices."""
-    counts = [[iou_counts(a) for a in g] for g in groups]
-    return bootstrap_counts(counts, statistic, protocol, subset, reps, seed, seeds, scale)
 
 
 def bootstrap_counts(
