@@ -9,6 +9,7 @@ is installed once, not once per session (``shared/reference/harness.md`` section
     nox -s compare    the cpu study's Table I and per-weather tables (runs what is missing, 5 seeds)
     nox -s ablation   Tables II (W x K) and III (C / L / Drop)
     nox -s synlidar   Table IV: synthetic SynLiDAR-like -> STF-like
+    nox -s bridge     a check: UniMix with one weather family held out of its bridge, by weather
     nox -s robustness the compare study's saved models on Robo3D's eight corruptions: mCE, mRR (seeds 0-2)
     nox -s results    the committed tables and README's table blocks made again from the committed records
     nox -s regress    rerun results/regress and fail on any changed metric
@@ -121,6 +122,12 @@ def synlidar(session: nox.Session) -> None:
 
 
 @nox.session(python=False)
+def bridge(session: nox.Session) -> None:
+    """A check, not in the paper: UniMix with each weather family held out of its bridge, by weather."""
+    run(session, "stfbench", "study", "bridge", *session.posargs)
+
+
+@nox.session(python=False)
 def robustness(session: nox.Session) -> None:
     """The compare study's saved models (seeds 0-2) evaluated on the held-out KITTI-like scans corrupted in
     Robo3D's eight ways at three severities (no training); the mCE / mRR table and its heat map."""
@@ -133,7 +140,7 @@ def results(session: nox.Session) -> None:
     formats in results/tables/cpu, the figures in results/figures/cpu (all but Figure 5's, which needs the
     models) and each table's block in README.md; the robustness table once its records exist."""
     robustness = ["robustness"] * (ROOT / "results" / "robustness").is_dir()
-    for name in ["compare", "weather", "ablation", "synlidar", *robustness]:
+    for name in ["compare", "weather", "ablation", "synlidar", "bridge", *robustness]:
         run(session, "stfbench", "table", name, "--out", "results/tables/cpu", "--figures", "results/figures/cpu",
             "--readme", "README.md")  # fmt: skip
 

@@ -26,11 +26,18 @@ Our choices, each a ``--set`` parameter where it is a number:
   SemanticSTF: its synthetic rows measure how much a method gains when its augmentation matches the
   target's corruption model, which is likely more than it would gain on real scans (not measured here).
   No target scan or label is read.
+* A check of that (not in the paper): ``without`` holds one weather family (``fog``: dense and light
+  fog, ``rain`` or ``snow``) out of the bridge, which then draws uniformly among the other weathers.
+  The study ``bridge`` (:mod:`stfbench.studies`) trains one such variant per family and shows each
+  weather's mIoU: where UniMix's gain on a weather needs that weather in its bridge, the variant without
+  it loses the gain on that weather alone. Unset (``None``, the default) it is not part of a run's key
+  (:func:`stfbench.methods.key_params`), so the records made before it are this method's records.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 
@@ -45,6 +52,14 @@ class Params:
     p: float = param(1.0, "probability a training scan is mixed", ge=0, le=1)
     bands_min: int = param(2, "fewest pitch bands", ge=1)
     bands_max: int = param(6, "most pitch bands", ge=1)
+    without: Literal["fog", "rain", "snow"] | None = param(
+        None, "a weather family left out of the bridge (a check, not in the paper; module docstring)"
+    )
+
+
+def bridge_weathers(without: str | None) -> tuple[str, ...]:
+    """The weathers a bridge scan is drawn from: all four, or those not of the family ``without``."""
+    return tuple(w for w in WEATHERS if without is None or w.split("_")[-1] != without)
 
 
 def pitch_bands(xyz: np.ndarray, k: int, up: float = 3.0, down: float = -25.0) -> np.ndarray:
@@ -74,5 +89,6 @@ class UniMix(Method):
         if rng.random() >= p.p:
             return scan
         other = source[int(rng.integers(len(source)))]
-        bridge = A.adverse_weather(other, rng, WEATHERS[int(rng.integers(len(WEATHERS)))])
+        weathers = bridge_weathers(p.without)
+        bridge = A.adverse_weather(other, rng, weathers[int(rng.integers(len(weathers)))])
         return universal_mix(scan, bridge, rng, (p.bands_min, p.bands_max))

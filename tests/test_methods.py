@@ -11,9 +11,10 @@ from methods_helpers import identified_scan  # noqa: E402  (tests/methods_helper
 
 from stfbench.engine import presets
 from stfbench.engine.run import Request, run
+from stfbench.errors import StfbenchError
 from stfbench.methods import METHODS, get_method, method_params
 from stfbench.scan import Scan
-from stfbench.taxonomy import IGNORE, THINGS
+from stfbench.taxonomy import IGNORE, THINGS, WEATHERS
 
 
 def build(name, **params):
@@ -459,7 +460,6 @@ def test_batch_class_weights_are_the_batchs_and_another_word_is_refused():
     import torch
 
     from stfbench.backbones import Output
-    from stfbench.errors import StfbenchError
     from stfbench.methods import class_weights, cross_entropy
 
     g = torch.Generator().manual_seed(0)
@@ -675,3 +675,37 @@ def test_unimix_mixes_alternate_pitch_bands_and_pastes_the_bridge_scans_things()
     assert np.array_equal(clear.labels, a.labels) and np.array_equal(clear.points, a.points)
     fog = A.adverse_weather(a, np.random.default_rng(0), "dense_fog", severity=0.08)
     assert len(fog) < len(a) and fog.intensity.mean() < a.intensity.mean() and (fog.labels == IGNORE).any()
+
+
+def test_unimix_without_a_weather_family_never_bridges_through_it_and_unset_draws_as_before(monkeypatch):
+    """The ``bridge`` study's check: ``without=snow`` draws its bridge from the three other weathers;
+    unset, the bridge draws exactly the weathers (and so the numbers) it drew before the parameter existed,
+    and the parameter is not in the run's key, so the records made before it are still this method's."""
+    from stfbench_methods import unimix
+
+    from stfbench.methods import key_params, method_params
+
+    drawn = []
+    monkeypatch.setattr(unimix.A, "adverse_weather", lambda scan, rng, weather: drawn.append(weather) or scan)
+    monkeypatch.setattr(unimix, "universal_mix", lambda a, b, rng, bands: a)
+    scan = Scan(np.zeros((4, 4), np.float32), np.zeros(4, np.uint8))
+
+    def bridges(sets):
+        drawn.clear()
+        method, rng = build("unimix", **sets), np.random.default_rng(3)
+        for _ in range(400):
+            method.augment(scan, rng, [scan, scan])
+        return list(drawn)
+
+    assert set(bridges({"without": "snow"})) == {"dense_fog", "light_fog", "rain"}
+    assert set(bridges({"without": "fog"})) == {"rain", "snow"}
+    rng, before = np.random.default_rng(3), []
+    for _ in range(400):  # the draws of the code before ``without``: p, the partner, one of four weathers
+        rng.random(), rng.integers(2)
+        before.append(WEATHERS[int(rng.integers(len(WEATHERS)))])
+    assert bridges({}) == before
+    assert key_params(method_params("unimix", {})) == {"p": 1.0, "bands_min": 2, "bands_max": 6}
+    assert key_params(method_params("unimix", {"without": "rain"}))["without"] == "rain"
+    assert method_params("unimix", {"without": "none"}).without is None
+    with pytest.raises(StfbenchError, match="method unimix parameter without: 'hail' is not one of fog, rain, snow"):
+        method_params("unimix", {"without": "hail"})

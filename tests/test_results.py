@@ -62,20 +62,22 @@ def test_the_cpu_study_covers_every_method_with_five_seeds_and_every_ablation_ro
     named = re.search(r"Methods added since \(issue #15\) are not in these records: ([^*]+)\*\*", readme)
     pending = [] if named is None else [label.strip() for label in named.group(1).split(",")]
     quoted = re.sub(r"\n> ?", " ", readme)  # the notes are block quotes over several lines
-    rows = re.search(r"Rows added since \(issue #12\) are not in these records: ([^*]+)\*\*", quoted)
+    rows = re.search(r"Rows added since \([^)]*\) are not in these records: ([^*]+)\*\*", quoted)
     pending_rows = [] if rows is None else [label.strip() for label in rows.group(1).split(";")]
     components = [r.label for r in STUDIES["components"].rows if r.label in pending_rows]
     assert compare.missing == pending  # exactly the rows the README says are missing, in table order
     assert {line.variant.split("[")[0] for line in compare.lines} | {METHODS[m].name for m in METHODS
             if METHODS[m].label in pending} == set(METHODS)  # fmt: skip
     assert all(line.miou.seeds == (0, 1, 2, 3, 4) for line in compare.lines)
-    for table in regenerated["ablation"] + regenerated["synlidar"]:
-        missing = {"synlidar": pending, "components": components}.get(table.name, [])  # Table IV: as Table I
+    bridge = [r.label for r in STUDIES["bridge"].rows if r.label in pending or r.label in pending_rows]
+    for table in regenerated["ablation"] + regenerated["synlidar"] + regenerated["bridge"]:
+        missing = {"synlidar": pending, "components": components, "bridge": bridge}.get(table.name, [])
         assert table.missing == missing and all(line.miou.n >= 3 for line in table.lines), table.name
     assert len(regenerated["ablation"][1].lines) == len(STUDIES["components"].rows) - len(components)
     plain = [t for t in regenerated["compare"] if t.name == "plain_ce"]
     assert plain or "Table I rows under the papers' plain cross-entropy" in pending_rows  # run, or said to be missing
-    for table in regenerated["compare"] + regenerated["ablation"] + regenerated["synlidar"]:
+    assert all(line.miou.seeds == (0, 1, 2) for line in regenerated["bridge"][0].lines)  # the same seeds each
+    for table in regenerated["compare"] + regenerated["ablation"] + regenerated["synlidar"] + regenerated["bridge"]:
         default = set(STUDIES[table.name].seeds)  # what `stfbench study` runs when no --seeds are given
         assert all(default <= set(line.miou.seeds) for line in table.lines), table.name  # so it starts none
 

@@ -235,6 +235,28 @@ def test_the_weather_table_shows_each_weathers_drop(tmp_path):
     assert "drop from the clear target" in render([table], "markdown")
 
 
+def test_the_bridge_check_shows_where_unimixs_gain_needs_a_weather_in_its_bridge(tmp_path):
+    """Every row averages the study's three seeds, although Source-only and UniMix have five (Table I's);
+    the row without snow in its bridge falls against UniMix on the snow scans alone."""
+    runs = tmp_path / "runs"
+    weathers = ["snow", "rain"] * 4
+    for row in STUDIES["bridge"].rows:
+        for s in range(5 if not row.sets else 3):
+            gain = {"source_only": {"snow": 0, "rain": 0}}.get(row.method, {"snow": 8, "rain": 8})
+            if row.sets.get("without") == "snow":
+                gain["snow"] = 0
+            scans = [cm(20 + gain[w] + k + s, 10) for k, w in enumerate(weathers)]
+            write(runs, record(row.method, s, scans, dict(row.sets), weathers=weathers))
+    (table,) = build("bridge", runs, reps=300)
+    assert table.baseline == "UniMix" and all(line.miou.seeds == (0, 1, 2) for line in table.lines)
+    by = {line.label: line for line in table.lines}
+    no_snow = by["UniMix (bridge without snow)"].marks
+    assert no_snow["snow"].high < 0 and no_snow["rain"].mean == 0  # the gain it needs snow for, and no other
+    assert by["UniMix (bridge without rain)"].marks["rain"].mean == 0
+    assert by["Source-only"].marks["snow"].high < 0 and by["Source-only"].marks["rain"].high < 0
+    assert "Δ mIoU vs UniMix" in render([table], "markdown")
+
+
 def test_the_papers_ordering_is_judged_by_adjacent_paired_differences(tmp_path):
     from stfbench.tables import ordering_text, ordering_verdict
 
@@ -303,6 +325,8 @@ def test_rows_not_run_yet_are_listed_not_invented(tmp_path):
     (table,) = build("compare", runs, reps=20)
     assert [line.label for line in table.lines] == ["Source-only"] and "Ours (lga)" in table.missing
     assert "Not run yet: Dropout" in render([table], "markdown")
+    (table,) = build("bridge", runs, reps=20)  # its baseline (UniMix) not run yet: no row is called the baseline
+    assert "UniMix" in table.missing and "baseline" not in render([table], "markdown").split("\n", 3)[-1]
 
 
 def test_records_of_different_environments_are_stated_under_the_table(tmp_path):
@@ -376,7 +400,7 @@ def test_every_study_row_is_a_distinct_run_and_compare_covers_every_method():
         assert study.baseline in [r.label for r in study.rows]
     assert {r.method for r in STUDIES["compare"].rows} == set(METHODS)
     assert sum(r.method == "lga" and r.paper is not None for r in STUDIES["components"].rows) == 7
-    assert set(TABLES) == {"compare", "weather", "ablation", "synlidar"}
+    assert set(TABLES) == {"compare", "weather", "ablation", "synlidar", "bridge"}
 
 
 def test_the_noxfile_method_session_runs_the_named_method_and_asks_stfbench_for_the_list(monkeypatch, tmp_path):

@@ -574,10 +574,11 @@ def build_parser() -> argparse.ArgumentParser:
     from .tables import FORMATS, TABLES
 
     study = commands.add_parser("study", help="run the runs a table needs (reusing complete records), then write it")
-    study.add_argument("name", choices=(*TABLES, "all"), help="compare (with weather), ablation, synlidar or all")
+    study.add_argument("name", choices=(*TABLES, "all"),
+                       help="compare (with weather), ablation, synlidar, bridge or all")  # fmt: skip
     study.add_argument("--preset", default="cpu", help="schedule (default cpu, the committed study)")
     study.add_argument("--seeds", nargs="+", type=SEED,
-                       help="default: the committed study's (compare 0-4; ablation and synlidar 0-2)")  # fmt: skip
+                       help="default: the committed study's (compare 0-4; ablation, synlidar, bridge 0-2)")  # fmt: skip
     study.add_argument("--jobs", type=POSITIVE, default=2, help="runs in parallel (default 2)")
     study.add_argument("--runs", default="results/runs", help="records folder (default results/runs)")
     study.add_argument("--tables", help="where the tables go (default results/tables/PRESET)")
@@ -625,7 +626,8 @@ def build_parser() -> argparse.ArgumentParser:
     rob.set_defaults(func=_robustness)
 
     table = commands.add_parser("table", help="a table in the paper's layout from run records (runs nothing)")
-    table.add_argument("name", choices=(*TABLES, "robustness"), help="compare, weather, ablation, synlidar, robustness")
+    table.add_argument("name", choices=(*TABLES, "robustness"),
+                       help="compare, weather, ablation, synlidar, bridge, robustness")  # fmt: skip
     table.add_argument("--robustness", default="results/robustness", help="robustness records (table robustness)")
     table.add_argument("--tree", default="synthetic-kitti-c", help="whose robustness records (default: the synthetic)")
     table.add_argument("--seeds", nargs="+", type=SEED, help="table robustness: these seeds (default: the baseline's)")

@@ -9,6 +9,7 @@ message, and describes the parameters for ``stfbench methods`` / ``stfbench back
 from __future__ import annotations
 
 import dataclasses
+import types
 import typing
 from collections.abc import Iterable, Mapping
 from typing import Any, Literal, get_args, get_origin
@@ -79,6 +80,11 @@ def parse_sets(items: Iterable[str]) -> dict[str, str]:
 
 def _convert(value: Any, hint: Any, where: str) -> Any:
     origin = get_origin(hint)
+    if origin in (types.UnionType, typing.Union) and type(None) in get_args(hint):  # ``X | None``: unset
+        if value is None or (isinstance(value, str) and value.lower() in ("none", "")):
+            return None
+        (inner,) = (a for a in get_args(hint) if a is not type(None))
+        return _convert(value, inner, where)
     if origin is Literal:
         choices = get_args(hint)
         for choice in choices:
@@ -130,17 +136,21 @@ def coerce(cls: type, values: Mapping[str, Any], what: str, base: Any = None):
     return check_ranges(dataclasses.replace(base, **converted) if base is not None else cls(**converted), what)
 
 
+def _type_text(hint: Any) -> str:
+    """``int``, ``'a' | 'b'``, ``'a' | 'b' | None``: a parameter's type as ``stfbench methods`` lists it."""
+    if get_origin(hint) is Literal:
+        return " | ".join(map(repr, get_args(hint)))
+    if get_origin(hint) in (types.UnionType, typing.Union):
+        return " | ".join("None" if a is type(None) else _type_text(a) for a in get_args(hint))
+    return getattr(hint, "__name__", str(hint))
+
+
 def describe(cls: type) -> list[tuple[str, str, str, str, str]]:
     """``(name, type, default, range, help)`` per parameter, from :func:`param`'s metadata."""
     hints = typing.get_type_hints(cls)
     rows = []
     for f in dataclasses.fields(cls):
-        hint = hints[f.name]
-        kind = (
-            " | ".join(map(repr, get_args(hint)))
-            if get_origin(hint) is Literal
-            else getattr(hint, "__name__", str(hint))
-        )
+        kind = _type_text(hints[f.name])
         default = f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc]
         rows.append((f.name, kind, repr(default), range_text(f.metadata.get("range", {})), f.metadata.get("help", "")))
     return rows

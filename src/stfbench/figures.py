@@ -69,8 +69,8 @@ def study_figures(tables: Mapping[str, list[Table]], out_dir: Path) -> list[Path
     out = []
     for name, group in tables.items():
         for t in group:
-            if name == "weather":
-                out.append(weather_bars(t, Path(out_dir) / "weather_miou.png"))
+            if not t.miou_column:  # by weather: weather, bridge
+                out.append(weather_bars(t, Path(out_dir) / f"{name}_miou.png"))
             elif name in ("compare", "synlidar"):
                 out.append(class_bars(t, Path(out_dir) / f"{t.name}_classes.png"))  # compare, plain_ce, synlidar
             else:

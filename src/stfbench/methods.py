@@ -284,6 +284,14 @@ def variant_name(method: type[Method], params: Any) -> str:
     return method.name + (f"[{','.join(changed)}]" if changed else "")
 
 
+def key_params(params: Any) -> dict[str, Any]:
+    """The parameters as a run's key holds them (``config["params"]``, hashed into the record's name):
+    every field except those at ``None``. ``None`` is *unset*, the default of an optional parameter
+    that switches a check on (``unimix``'s ``without``), so a parameter added that way leaves the keys,
+    and so the records, of every run made before it as they were."""
+    return {f.name: getattr(params, f.name) for f in fields(params) if getattr(params, f.name) is not None}
+
+
 def _check(cls: Any) -> None:
     if not (isinstance(cls, type) and issubclass(cls, Method)) or not isinstance(getattr(cls, "name", None), str):
         raise StfbenchError(f"{cls!r} cannot be registered as a method: not a Method subclass with a name")

@@ -9,12 +9,21 @@ study          rows                                        source               
 ``components`` ``lidarweather``, ``lga`` C / L / Drop       synthetic KITTI-like          Table III
 ``synlidar``   as ``compare``                              synthetic SynLiDAR-like       Table IV
 ``plain_ce``   ``source_only``, ``lidarweather``, ``lga``  synthetic KITTI-like          (Table I rows)
+``bridge``     ``unimix`` without each weather family,     synthetic KITTI-like          (a check)
+               ``unimix``, ``source_only``
 =============  ==========================================  ============================  ===============
 
 ``plain_ce`` reruns three rows of Table I under the papers' plain cross-entropy (the preset with
 :data:`PLAIN_CE`'s changes, records under ``<preset>+plain-ce``): where the recipe's base loss is class
 weighted, lga's own class weights (its eq. 4) would otherwise be neither credited twice nor hidden
 (issue #12).
+
+``bridge`` asks whether UniMix's gain needs the target's own corruption model: on the synthetic target
+its bridge scans come from the very simulator that made the target's weather (:mod:`stfbench_methods.unimix`),
+so each of its rows holds one weather family out of the bridge, and the table shows each weather's mIoU
+against UniMix's. Where the gain on a weather needs that weather in the bridge, the row without it falls
+on that weather's column alone; the Source-only row shows the whole gain there. Every row averages the
+same three seeds (``common_seeds``).
 
 The target is always the STF-like val split. ``compare`` and ``synlidar`` measure differences against
 ``source_only``, the ablations against ``lidarweather`` (the pipeline the adapter is added to). Table
@@ -66,6 +75,9 @@ class Study:
     references: tuple[Row, ...] = ()
     #: ``(suffix, preset fields)``: a recipe change for every row (records under ``<preset>+<suffix>``)
     schedule: tuple[str, Mapping[str, Any]] | None = None
+    #: the table reads only ``seeds``' records, so that every row averages the same seeds (a row whose
+    #: method has more, from another study, would otherwise average those too)
+    common_seeds: bool = False
 
     @property
     def rows(self) -> tuple[Row, ...]:
@@ -130,6 +142,11 @@ STUDIES: Registry[Study] = Registry.of(
         Study("plain_ce", "Table I rows under the papers' plain cross-entropy", "synthetic-kitti", (
             Row("Source-only", "source_only"), Row("LiDARWeather", "lidarweather"), Row("Ours (lga)", "lga"),
         ), "Source-only", CLASS_NAMES, None, seeds=(0, 1, 2), schedule=PLAIN_CE),
+        Study("bridge", "UniMix with one weather family held out of its bridge (not in the paper)",
+              "synthetic-kitti", (
+            Row("Source-only", "source_only"), Row("UniMix", "unimix"),
+            *(Row(f"UniMix (bridge without {w})", "unimix", {"without": w}) for w in ("fog", "rain", "snow")),
+        ), "UniMix", CLASS_NAMES, None, seeds=(0, 1, 2), common_seeds=True),
     )
 )  # fmt: skip
 

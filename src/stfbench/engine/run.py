@@ -20,7 +20,7 @@ from ..backbones import get_backbone
 from ..config import as_dict, coerce
 from ..errors import StfbenchError
 from ..formats import remove_stale_temporaries
-from ..methods import METHODS, get_method, method_params, variant_name
+from ..methods import METHODS, get_method, key_params, method_params, variant_name
 from ..records import (
     FORMAT,
     RecordLock,
@@ -104,7 +104,7 @@ def resolve(request: Request) -> tuple[Preset, DataSpec, DataSpec, list[Job]]:
         resolved_backbone = as_dict(coerce(backbone_cls.Config, backbone_params, f"backbone {preset.backbone}"))
         for seed in request.seeds:
             config = {
-                "method": name, "params": as_dict(params), "variant": variant_name(cls, params), "seed": int(seed),
+                "method": name, "params": key_params(params), "variant": variant_name(cls, params), "seed": int(seed),
                 "preset": preset.name, "schedule": preset.schedule(), "backbone": preset.backbone,
                 "backbone_params": resolved_backbone, "source": source.kind, "target": target.kind,
                 "threads": request.threads, "device": request.device, "stfbench": __version__,

@@ -65,6 +65,7 @@ TABLES: Registry[TableKind] = Registry.of(
         TableKind("weather", ("compare",), by_weather=True),
         TableKind("ablation", ("wk", "components")),
         TableKind("synlidar", ("synlidar",)),
+        TableKind("bridge", ("bridge",), by_weather=True),
     ),
 )
 
@@ -152,7 +153,8 @@ def _row_runs(row, study: Study, runs_dir: Path, preset: str, bad: list[str]) ->
         except StfbenchError as err:
             bad.append(str(err))
             continue
-        records[int(record["config"]["seed"])] = record
+        if not study.common_seeds or int(record["config"]["seed"]) in study.seeds:
+            records[int(record["config"]["seed"])] = record
     return Runs(row.label, variant, records) if records else None
 
 
@@ -258,7 +260,7 @@ def build(
     reps: int = 2000,
     skip_unreadable: bool = False,
 ) -> list[Table]:
-    """The tables ``stfbench table NAME`` prints: compare, weather, ablation (two tables) or synlidar."""
+    """The tables ``stfbench table NAME`` prints: compare, weather, ablation (two tables), synlidar or bridge."""
     kind = TABLES.get(name)
     tables = []
     for study_name in kind.studies:

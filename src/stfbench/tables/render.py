@@ -26,9 +26,9 @@ def _pm(cell: Cell) -> str:
     return f"{cell.mean:.1f}" if math.isnan(cell.sd) else f"{cell.mean:.1f} ± {cell.sd:.1f}"
 
 
-def _diff(d: Difference | None) -> tuple[str, str]:
-    if d is None:
-        return "baseline", ""
+def _diff(d: Difference | None, baseline: bool) -> tuple[str, str]:
+    if d is None:  # the baseline, or a row with nothing to compare against (its baseline not run yet)
+        return "baseline" if baseline else "-", ""
     if math.isnan(d.mean):
         return "-", ""
     mark = (" ▲" if d.low > 0 else " ▼") if d.significant else ""
@@ -71,7 +71,8 @@ def markdown(tables: list[Table], reported: bool = True) -> str:
         rows = []
         for line in t.lines:
             cells = [_pm(line.cells[c]) + _mark(line.marks.get(c)) for c in t.columns]
-            rows.append([line.label, *cells, *([_pm(line.miou)] if t.miou_column else []), *_diff(line.diff)])
+            miou = [_pm(line.miou)] if t.miou_column else []
+            rows.append([line.label, *cells, *miou, *_diff(line.diff, line.label == t.baseline)])
         out.append(f"**{_caption(t)}**\n")
         out.append(tabulate(rows, headers=head, tablefmt="github", disable_numparse=True))
         if t.missing:
