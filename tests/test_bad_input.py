@@ -192,6 +192,9 @@ def _torch_file(w: World, payload) -> Path:
 
 def _checkpoint_without(w: World, key: str) -> Path:
     state = torch.load(w.checkpoint, weights_only=True)
+    if key.startswith("config."):
+        state["config"].pop(key.removeprefix("config."))
+        return _torch_file(w, state)
     state["backbone"].pop(next(k for k in state["backbone"] if k.endswith("weight")))
     return _torch_file(w, state) if key == "tensor" else _torch_file(w, {k: v for k, v in state.items() if k != key})
 
@@ -319,10 +322,13 @@ CASES = [
     C("eval of a text file", lambda w, m: ["eval", str(w.record)], 2, "seed0.json", "not a readable stfbench checkpoint"),
     C("eval of a torch list", lambda w, m: ["eval", str(_torch_file(w, [1, 2]))], 2, "model.pt", "not an stfbench checkpoint"),
     C("eval of a dict without keys", lambda w, m: ["eval", str(_torch_file(w, {"format": "stfbench-checkpoint/1"}))], 2, "model.pt", "damaged", "config"),
+    C("eval of a checkpoint whose config has no variant", lambda w, m: ["eval", str(_checkpoint_without(w, "config.variant"))], 2, "model.pt", "damaged", "config.variant"),
     C("eval of a checkpoint missing a tensor", lambda w, m: ["eval", str(_checkpoint_without(w, "tensor"))], 2, "model.pt", "damaged", "Missing key"),
     C("eval of a pickle that runs code", lambda w, m: ["eval", str(_evil_checkpoint(w))], 2, "model.pt", "refused", "posix.system"),
     C("--export-predictions is a file", lambda w, m: ["eval", str(w.checkpoint), "--target", f"semanticstf:{w.stf}", "--export-predictions", str(w.record)], 2, "--export-predictions", "is a file"),
     # records, for `table`
+    C("table compare --seeds", lambda w, m: ["table", "compare", "--runs", str(w.runs), "--seeds", "0"], 2, "--seeds", "table robustness` only"),
+    C("table robustness --skip-unreadable", lambda w, m: ["table", "robustness", "--skip-unreadable"], 2, "--skip-unreadable", "needs every record"),
     C("a truncated record", lambda w, m: ["table", "compare", "--runs", str(_record(w, '{"format": "stfb')), "--preset", "tiny"], 2, "seed1.json", "invalid JSON", "--skip-unreadable"),
     C("a record that is a JSON list", lambda w, m: ["table", "compare", "--runs", str(_record(w, "[1, 2]")), "--preset", "tiny"], 2, "seed1.json", "a JSON list"),
     C("a record without config", lambda w, m: ["table", "compare", "--runs", str(_record(w, drop="config")), "--preset", "tiny"], 2, "seed1.json", "config"),

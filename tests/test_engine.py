@@ -4,6 +4,7 @@ records, bad input, and data-parallel training."""
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 import subprocess
@@ -18,15 +19,17 @@ import torch
 
 import stfbench.datasets
 import stfbench.methods
+from stfbench import registry
 from stfbench.cli import main
 from stfbench.engine import presets
 from stfbench.engine.guard import GuardedTarget, ProtocolError
 from stfbench.engine.run import Request, run
 from stfbench.engine.train import build
 from stfbench.errors import StfbenchError
-from stfbench.methods import METHODS, Method
+from stfbench.methods import METHODS, Method, get_method
 from stfbench.metrics import dense
 from stfbench.records import run_seconds
+from stfbench.scan import Scan
 
 TINY = replace(tiny_preset.TINY, iterations=6, checkpoint_every=3)
 
@@ -89,9 +92,16 @@ class Diverges(Method):
         return {"ce": loss * float("nan") if step.iteration == 4 else loss}
 
 
+class Buggy(Method):
+    name = "buggy"
+
+    def augment(self, scan, rng, source):
+        return source[len(source)]  # a plug-in's bug: IndexError
+
+
 @pytest.fixture
 def test_methods(monkeypatch):
-    for cls in (Recorder, Twin, Other, Diverges):
+    for cls in (Recorder, Twin, Other, Diverges, Buggy):
         monkeypatch.setitem(METHODS, cls.name, cls)
     SEEN.clear()
 
@@ -188,6 +198,37 @@ def test_a_rerun_gives_bit_identical_metrics(ci_runs):
 def test_another_seed_gives_another_run(ci_runs):
     first, _, other = ci_runs
     assert first["training"]["curve"] != other["training"]["curve"]
+
+
+def test_the_retrain_command_a_missing_checkpoint_names_remakes_it_and_touches_no_record(tmp_path, tiny, capsys):
+    import shlex
+
+    from stfbench.records import retrain_command
+
+    job, record = only(run(request(tmp_path, preset="tiny", methods=["dropout"], sets={"p": "0.3"})))
+    kept, before = job.record.read_bytes(), torch.load(job.checkpoint, weights_only=False)
+    job.checkpoint.unlink()
+    command = shlex.split(retrain_command(record["config"], job.checkpoint.parent))
+    assert command[:2] == ["stfbench", "run"] and "p=0.3" in command
+    command[command.index("--runs") + 1] = str(tmp_path / "scratch")
+    assert main(command[1:]) == 0
+    capsys.readouterr()
+    after = torch.load(job.checkpoint, weights_only=False)
+    assert after["config_hash"] == before["config_hash"] and job.record.read_bytes() == kept
+    assert all(torch.equal(after["backbone"][k], v) for k, v in before["backbone"].items())  # the model, bit for bit
+
+
+def test_a_records_environment_names_each_plugin_by_its_contents(tmp_path, monkeypatch):
+    from stfbench.records import plugin_digests
+
+    plugin = tmp_path / "mine.py"
+    plugin.write_text("X = 1\n")
+    monkeypatch.setenv("STFBENCH_PLUGINS", f"{plugin}, stfbench_methods")
+    first = plugin_digests()
+    plugin.write_text("X = 2\n")
+    second = plugin_digests()
+    assert set(first) == {str(plugin), "stfbench_methods"} and first[str(plugin)] != second[str(plugin)]
+    assert first["stfbench_methods"] == second["stfbench_methods"] != "not found"  # the methods/ package
 
 
 def test_an_interrupted_run_resumes_to_the_same_metrics(tmp_path, ci_runs):
@@ -325,38 +366,52 @@ def test_ctrl_c_with_two_jobs_stops_every_worker_keeps_checkpoints_and_resumes_b
 
 
 def test_target_labels_are_read_only_by_the_final_evaluation(tmp_path, tiny, monkeypatch):
-    events: list[tuple[str, str]] = []
-    real_load, real_release = stfbench.datasets.load_labels, GuardedTarget.release
+    """Every label file read is traced and matched to the guard that owns it (the target's, the clear
+    target's) by the file itself, not by its path's name: none is read before its guard's release."""
+    events: list[tuple[str, object]] = []
+    guards: list[GuardedTarget] = []
+    real_load, real_init, real_release = stfbench.datasets.load_labels, GuardedTarget.__init__, GuardedTarget.release
 
     def load_labels(path, *a, **kw):
-        events.append(("read", str(path)))
+        events.append(("read", Path(path).resolve()))
         return real_load(path, *a, **kw)
 
+    def init(self, dataset, indices):
+        real_init(self, dataset, indices)
+        guards.append(self)
+
     def release(self):
-        events.append(("release", ""))
+        events.append(("release", self))
         return real_release(self)
 
     monkeypatch.setattr(stfbench.datasets, "load_labels", load_labels)
+    monkeypatch.setattr(GuardedTarget, "__init__", init)
     monkeypatch.setattr(GuardedTarget, "release", release)
     only(run(request(tmp_path, preset="tiny")))
-    released = events.index(("release", ""))
-    target_reads = [i for i, (kind, path) in enumerate(events) if kind == "read" and "semanticstf" in path]
-    source_reads = [i for i, (kind, path) in enumerate(events) if kind == "read" and "semantickitti" in path]
-    assert target_reads and min(target_reads) > released  # not one target label file before the release
-    assert source_reads and min(source_reads) < released  # training did read labels: the source's
+    released = {id(g): i for i, (kind, g) in enumerate(events) if kind == "release"}
+    assert len(released) == 2  # the target and the clear target, once each
+    first: dict[Path, float] = {}  # label file -> when the first guard that owns it was released
+    for guard in guards:
+        for e in guard._dataset.entries:
+            if e.labels is not None:
+                path = Path(e.labels).resolve()
+                first[path] = min(first.get(path, math.inf), released.get(id(guard), math.inf))
+    reads = [(i, path) for i, (kind, path) in enumerate(events) if kind == "read"]
+    assert {p for _, p in reads if p in first} and all(i > first[p] for i, p in reads if p in first)
+    source_reads = [i for i, p in reads if p not in first]  # training did read labels: the source's
+    assert source_reads and min(source_reads) < min(released.values())
+    guard = next(g for g in guards if id(g) in released)
+    with pytest.raises(ProtocolError, match="released once already"):
+        real_release(guard)  # one final evaluation
 
 
-def test_the_unlabelled_view_refuses_labels(tmp_path, tiny):
-    from stfbench.engine.data import open_target, parse_spec
-
-    guarded = open_target(parse_spec("synthetic-stf", "target"), tiny)
-    view = guarded.unlabelled()
-    scan = view[0]
-    assert scan.labels is None and scan.raw_labels is None and scan.weather is not None
-    with pytest.raises(ProtocolError, match="withheld until the final evaluation"):
-        view.labelled(0)
-    assert not guarded.released
-    assert guarded.release()[0].labels is not None
+def test_a_target_that_is_the_sources_training_split_is_refused(tmp_path):
+    with pytest.raises(StfbenchError, match="that is the split --source synthetic-stf trains on"):
+        run(request(tmp_path, source="synthetic-stf", target="synthetic-stf", split="train"))
+    root = tmp_path / "kitti"
+    root.mkdir()
+    with pytest.raises(StfbenchError, match="trains on"):  # the same tree, however it is spelled
+        run(request(tmp_path, source=f"semantickitti:{root}", target=f"semantickitti:{root}/.", split="train"))
 
 
 # --- failures, records, reuse -----------------------------------------------------------------------------
@@ -370,12 +425,31 @@ def test_non_finite_loss_stops_naming_the_step_and_keeps_the_checkpoint(tmp_path
     assert state["iteration"] == 3
 
 
-def test_a_failing_run_leaves_other_records_alone(tmp_path, tiny, test_methods):
+def test_a_failing_run_leaves_other_records_alone(tmp_path, tiny, test_methods, monkeypatch):
     only(run(request(tmp_path, preset="tiny")))
     records = sorted((tmp_path / "runs").rglob("*.json"))
     results = run(request(tmp_path, methods=["source_only", "diverges"], preset="tiny"))
     assert [err is None for _, _, err in results] == [True, False]
     assert sorted((tmp_path / "runs").rglob("*.json")) == records
+    # a plug-in's own bug, not an stfbench error, fails its run alone too, named with the line that raised it
+    results = run(request(tmp_path, methods=["buggy", "source_only"], preset="tiny", seeds=[1]))
+    (_, _, err), (_, record, ok) = results
+    assert ok is None and record["status"] == "complete"
+    assert str(err).startswith("IndexError: list index out of range (raised at ") and "in augment)" in str(err)
+
+    # from a --jobs worker, which imports the plug-in itself: the same report, the worker's line
+    plugin = tmp_path / "buggy_worker.py"
+    plugin.write_text("from stfbench.methods import METHODS, Method\n\n\n@METHODS.register\nclass B(Method):\n"
+                      "    name = 'buggy_worker'\n\n    def augment(self, scan, rng, source):\n"
+                      "        return source[len(source)]\n")  # fmt: skip
+    monkeypatch.setenv("STFBENCH_PLUGINS", str(plugin))
+    try:
+        failed = run(request(tmp_path, methods=["buggy_worker"], seeds=[2, 3], jobs=2))  # ci: workers know it
+    finally:
+        del METHODS["buggy_worker"]
+        registry._loaded.discard(str(plugin))
+    expected = f"IndexError: list index out of range (raised at {plugin}:9, in augment)"
+    assert [str(err) for _, _, err in failed] == [expected, expected]
 
 
 def test_records_hold_everything_and_are_reused(tmp_path, tiny):
@@ -616,10 +690,34 @@ def test_run_evaluates_another_target_split_in_a_folder_of_its_own(tmp_path, tin
         run(request(tmp_path, preset="tiny", split="dev"))
 
 
+def test_each_rank_trains_on_its_share_of_the_scans_a_single_process_trains_on():
+    from stfbench.engine.ddp import World
+    from stfbench.engine.seeds import Streams
+    from stfbench.engine.train import step_scans
+    from stfbench.methods import MethodContext, method_params
+
+    rng = np.random.default_rng(0)
+    source = [Scan(rng.normal(0, 10, (50, 4)).astype(np.float32), rng.integers(0, 19, 50).astype(np.uint8),
+                   scan_id=f"s{k}") for k in range(6)]  # fmt: skip
+    preset = replace(presets.get_preset("ci"), batch_size=4)
+    streams = Streams(5)
+    order = streams.order(len(source), 3 * preset.batch_size)
+    method = get_method("polarmix")(method_params("polarmix", {}), MethodContext(3, 4, 8))  # draws a partner
+    for it in range(3):
+        alone = step_scans(method, source, order, it, preset, streams)
+        ranks = [step_scans(method, source, order, it, preset, streams, World(r, 2)) for r in range(2)]
+        interleaved = [ranks[k % 2][k // 2] for k in range(4)]
+        assert all(np.array_equal(a.points, b.points) and np.array_equal(a.labels, b.labels)
+                   for a, b in zip(alone, interleaved, strict=True))  # fmt: skip
+        assert not np.array_equal(ranks[0][0].points, ranks[1][0].points)  # not rank 0's draws again
+
+
 def test_data_parallel_training_with_two_processes(tmp_path, cache):
+    """Two ranks train on the scans one process does: perturbation logs each scan's drop in its
+    augmentation, and rank 0's record holds the single process's drops, step by step."""
     env = {**os.environ, "STFBENCH_CACHE": str(cache), "OMP_NUM_THREADS": "1"}
     cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc-per-node", "2", "--master-port", "29517",
-           "-m", "stfbench", "run", "--method", "source_only", "--seeds", "0", "--preset", "ci",
+           "-m", "stfbench", "run", "--method", "perturbation", "--seeds", "0", "--preset", "ci",
            "--runs", str(tmp_path / "runs"), "--checkpoints", str(tmp_path / "ck")]  # fmt: skip
     proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=600)
     assert proc.returncode == 0, proc.stderr[-2000:]
@@ -627,8 +725,9 @@ def test_data_parallel_training_with_two_processes(tmp_path, cache):
     record = json.loads(path.read_text())
     assert record["config"]["world_size"] == 2 and record["status"] == "complete"
     assert len(record["per_scan"]) == 8  # every target scan evaluated once across the two ranks
-    assert record["metrics"]["semantickitti"]["all"]["miou"] >= 0
     assert proc.stdout.count("mIoU (%") == 1 and proc.stdout.count("wrote ") == 1  # rank 0 alone reports
+    _, alone = only(run(request(tmp_path / "one", methods=["perturbation"])))
+    assert record["training"]["stats"]["drop_share"] == alone["training"]["stats"]["drop_share"]
 
 
 def test_preset_schedule_is_warmup_then_cosine():

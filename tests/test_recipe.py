@@ -77,5 +77,8 @@ def test_the_committed_recipe_report_regenerates_from_the_committed_measurements
     assert md.read_text() == (repo / "results" / "recipe.md").read_text()
     readme = (repo / "README.md").read_text()
     quoted = readme[readme.index("**The recipe, measured") :].split("\n\n")[0]
-    for number in __import__("re").findall(r"\d+\.\d %", quoted):  # every in-domain figure the README quotes
-        assert number.split()[0] in md.read_text(), number
+    import re
+
+    quoted_miou = re.findall(r"(?<![\d.])(\d+\.\d)(?= / | %)", quoted)  # "37.7 / 35.2 %", "43.5 % and 40.0 %"
+    measured = set(re.findall(r"(?<![\d.])\d+\.\d(?!\d)", md.read_text()))  # whole numbers, not substrings
+    assert len(quoted_miou) >= 7 and [n for n in quoted_miou if n not in measured] == []

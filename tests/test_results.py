@@ -82,10 +82,15 @@ def test_the_cpu_study_covers_every_method_with_five_seeds_and_every_ablation_ro
         assert all(default <= set(line.miou.seeds) for line in table.lines), table.name  # so it starts none
 
 
-def test_every_committed_record_is_complete_and_from_a_committed_commit():
+def test_every_committed_record_is_complete_and_names_its_commit_and_a_dirty_one_is_said(regenerated):
+    """A record made from uncommitted changes (``+dirty``) is not reproducible from the repository: the
+    tables over it must say so (their environment note names the commit with ``+dirty``)."""
     records = [json.loads(p.read_text()) for p in RUNS.rglob("seed*.json")]
     assert records and all(r["status"] == "complete" and r["config"]["preset"] == "cpu" for r in records)
     assert all(len(r["environment"]["git_commit"].split("+")[0]) == 40 for r in records)
+    dirty = {r["environment"]["git_commit"][:7] for r in records if r["environment"]["git_commit"].endswith("+dirty")}
+    notes = " ".join(n for group in regenerated.values() for t in group for n in t.notes)
+    assert all(f"{c}+dirty" in notes for c in dirty)
 
 
 def test_every_interval_the_readme_quotes_is_in_a_committed_table(regenerated, robustness_markdown):

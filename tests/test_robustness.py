@@ -144,8 +144,9 @@ def test_robustness_evaluates_the_saved_models_and_writes_the_table_and_heat_map
     table = json.loads((root / "results/tables/tiny/robustness.json").read_text())
     (base,) = [r for r in table["rows"] if r["method"] == "Source-only"]
     assert base["mce"]["per_seed"] == [100.0, 100.0] and base["mce_diff"] is None
-    assert base["stf_target_miou"]["per_seed"] == [pytest.approx(100 * run["metrics"]["semantickitti"]["all"]["miou"]),
-                                                   pytest.approx(base["stf_target_miou"]["per_seed"][1])]  # fmt: skip
+    run1 = json.loads((root / "results/runs/synthetic-kitti-to-synthetic-stf/tiny/source_only/seed1.json").read_text())
+    assert base["stf_target_miou"]["per_seed"] == [
+        pytest.approx(100 * r["metrics"]["semantickitti"]["all"]["miou"]) for r in (run, run1)]  # fmt: skip
     assert "Agreement with the SemanticSTF-like table (3 methods, the same seeds): Spearman's rho" in (
         root / "results/tables/tiny/robustness.md").read_text()  # fmt: skip
     capsys.readouterr()
@@ -196,6 +197,31 @@ def test_a_record_of_the_older_format_is_evaluated_again_unless_it_is_another_ru
     assert "5 evaluated before, 1 to evaluate" in capsys.readouterr().out
     again = json.loads(path.read_text())  # the same record, but for its own clock and environment
     assert again == {**kept, "seconds": again["seconds"], "environment": again["environment"]}
+
+
+def test_a_second_scorer_skips_what_another_holds_or_finished_and_clears_stale_writes(study, monkeypatch, capsys):
+    from stfbench.records import RecordLock
+    from stfbench.studies import STUDIES
+    from stfbench.tables import load_runs
+
+    root, _ = study
+    monkeypatch.chdir(root)
+    runs, _, _ = load_runs(STUDIES["compare"], root / "results/runs", "tiny")
+    chosen = [(r.label, rec) for r in runs for rec in r.records.values()]
+    tree = rb.default_tree("tiny")
+    digest = rb.tree_digest(tree)
+    _, done = rb.plan(chosen, tree, digest, root / "results/robustness", root / ".stfbench/checkpoints")
+    jobs = rb.plan(chosen, tree, digest, root / "results/robustness", root / ".stfbench/checkpoints", force=True)[0]
+    evaluated = []
+    monkeypatch.setattr(rb, "evaluate_run", lambda job, *a, **kw: evaluated.append(job.record))
+    stale = jobs[1].record.with_name(f".{jobs[1].record.name}.x1y2.tmp")
+    stale.write_text("half a record")
+    with RecordLock(jobs[0].record):  # another process is scoring the first
+        rb.run_all([jobs[0], *(replace(j, force=False) for j in jobs[1:])], tree, digest)
+    assert evaluated == [] and len(done) == len(jobs)  # the others were finished: nothing scored twice
+    assert "skipped: " in capsys.readouterr().err and not stale.exists()
+    rb.run_all(jobs[:1], tree, digest)  # --force, lock free: evaluated again
+    assert evaluated == [jobs[0].record]
 
 
 def _fake(seed: int, variant: str, clean: float, fog: list[float]) -> dict:

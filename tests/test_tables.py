@@ -136,6 +136,25 @@ def test_the_bootstrap_is_reproducible_and_refuses_unpaired_scans():
         paired_difference(runs_of("a", [record("lga", 9, [cm(1, 1)] * 6)]), runs_of("b", base))
 
 
+def test_a_bootstrap_draw_with_an_undefined_statistic_counts_in_neither_the_interval_nor_p_improvement():
+    from stfbench.metrics import iou_counts
+    from stfbench.stats import bootstrap_counts
+
+    rng = np.random.default_rng(1)
+    base = np.stack([[cm(int(rng.integers(10, 40)), 10).matrix for _ in range(6)] for _ in range(3)])
+    better = base + np.stack([[cm(5, 0).matrix] * 6] * 3)  # better on every scan
+    groups = [[iou_counts(better), iou_counts(base)]]
+
+    def undefined_for_some(m):  # the difference, undefined where the baseline's draw is below its median
+        d, b = m[0][0] - m[0][1], m[0][1]
+        return np.where(b < np.median(b), np.nan, d)
+
+    d = bootstrap_counts(groups, undefined_for_some, "semantickitti", False, 400, 0, (0, 1, 2))
+    assert d.p_improvement == 1.0 and 0 < d.low <= d.high  # the defined draws are all improvements
+    nothing = bootstrap_counts(groups, lambda m: m[0][0] * np.nan, "semantickitti", False, 50, 0, (0, 1, 2))
+    assert math.isnan(nothing.low) and math.isnan(nothing.p_improvement) and not nothing.significant
+
+
 def _study_runs(tmp_path, study="compare", better=("lga",), seeds=range(3)) -> Path:
     """Records of every row; the methods in ``better`` gain 6, 4, 2 ... correct points per class and scan."""
     runs = tmp_path / "runs"
@@ -351,11 +370,13 @@ def test_the_cost_of_a_tables_runs_is_stated_under_it_resumed_runs_at_their_own_
         rec["training"] = {"iterations": 1000, "resumed_at": resumed_at}
         write(runs, rec)
     write(runs, record("source_only", 3, [cm(20, 10)]))  # a record that says nothing of its time
+    for seed, timing in ((4, {"train_s": 5.0, "data_s": None}), (5, {"train_s": "5"}), (6, {"train_s": True})):
+        write(runs, {**record("source_only", seed, [cm(20, 10)]), "timing": timing})  # nor these, readably
     (table,) = build("compare", runs, reps=10)
     # 630 s, 30 + 60 * 1000 / 100 = 630 s, 930 s: 2190 s in all, median 10.5 min, longest 15.5 min
     assert ("Cost by the records' clocks: 3 runs, 0.6 h in all (one CPU thread each; median 10.5 min a run, "
             "longest 15.5); 1 resumed from a checkpoint that kept no time, counted at their own rate over the whole "
-            "schedule; 1 whose records cannot say are left out.") in table.notes  # fmt: skip
+            "schedule; 4 whose records cannot say are left out.") in table.notes  # fmt: skip
 
 
 def test_table_cli_errors_name_the_folder(tmp_path, capsys):
@@ -443,7 +464,7 @@ def test_the_noxfile_method_session_runs_the_named_method_and_asks_stfbench_for_
         (root / "results" / ("robustness" if robustness else "runs")).mkdir(parents=True)
         monkeypatch.setitem(scope["results"].__globals__, "ROOT", root)
         scope["results"](Session([]))
-        names = ["compare", "weather", "ablation", "synlidar"] + ["robustness"] * robustness
+        names = ["compare", "weather", "ablation", "synlidar", "bridge"] + ["robustness"] * robustness
         assert calls == [("stfbench", "table", name, *table) for name in names]
 
 

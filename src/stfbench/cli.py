@@ -320,10 +320,12 @@ def _robustness(args: argparse.Namespace) -> int:
 
     from . import robustness as rb
     from .corruptions import open_tree
+    from .engine.train import check_device
     from .studies import STUDIES
     from .tables import load_runs
     from .tables import robustness as table
 
+    check_device(args.device)  # before a default tree is written (minutes)
     study = STUDIES["compare"]
     runs, _, _ = load_runs(study, Path(args.runs), args.preset)
     seeds = set(args.seeds)
@@ -364,11 +366,19 @@ def _table(args: argparse.Namespace) -> int:
 
     from .tables import build, render, write_all
 
+    given = {"--robustness": args.robustness, "--tree": args.tree, "--seeds": args.seeds}
+    if args.name != "robustness" and any(v is not None for v in given.values()):
+        flag = next(k for k, v in given.items() if v is not None)
+        raise StfbenchError(f"{flag} applies to `stfbench table robustness` only; table {args.name} takes the "
+                            "seeds its records have")  # fmt: skip
+    if args.name == "robustness" and args.skip_unreadable:
+        raise StfbenchError("--skip-unreadable applies to the run tables; `table robustness` needs every record "
+                            "it reads")  # fmt: skip
     if args.name == "robustness":
         from .tables import robustness as table
 
-        t = table.build(Path(args.robustness), args.preset, args.tree, args.protocol, seeds=args.seeds,
-                        runs_dir=Path(args.runs))  # fmt: skip
+        t = table.build(Path(args.robustness or "results/robustness"), args.preset, args.tree or "synthetic-kitti-c",
+                        args.protocol, seeds=args.seeds, runs_dir=Path(args.runs))  # fmt: skip
         written = table.write_all(t, Path(args.out)) if args.out else []
         measured, text = table.markdown(t), lambda fmt: table.render(t, fmt)
     else:
@@ -485,7 +495,12 @@ DRY_RUN = ("run nothing (only the data is prepared): list each run as complete, 
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="stfbench", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="stfbench",
+        description="Source-only cross-weather LiDAR segmentation: train on clear-weather scans, test on "
+        "adverse-weather scans (no target labels, no fine-tuning), 19-class mIoU with seed statistics.",
+        epilog="`stfbench COMMAND --help` for a command's options; the README has the workflows.",
+    )
     parser.add_argument("--version", action="version", version=f"stfbench {__version__}")
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
@@ -628,8 +643,8 @@ def build_parser() -> argparse.ArgumentParser:
     table = commands.add_parser("table", help="a table in the paper's layout from run records (runs nothing)")
     table.add_argument("name", choices=(*TABLES, "robustness"),
                        help="compare, weather, ablation, synlidar, bridge, robustness")  # fmt: skip
-    table.add_argument("--robustness", default="results/robustness", help="robustness records (table robustness)")
-    table.add_argument("--tree", default="synthetic-kitti-c", help="whose robustness records (default: the synthetic)")
+    table.add_argument("--robustness", help="table robustness: its records (default results/robustness)")
+    table.add_argument("--tree", help="table robustness: whose records (default: the synthetic synthetic-kitti-c)")
     table.add_argument("--seeds", nargs="+", type=SEED, help="table robustness: these seeds (default: the baseline's)")
     table.add_argument("--runs", default="results/runs", help="records folder (default results/runs)")
     table.add_argument("--preset", default="cpu", help="whose records (default cpu)")

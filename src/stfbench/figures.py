@@ -136,6 +136,7 @@ def qualitative(checkpoints: Iterable[tuple[str, Path]], out: Path, seed: int = 
 def study_checkpoints(runs_dir: Path, preset: str, seed: int, labels: Sequence[str]) -> list[tuple[str, Path]]:
     """The checkpoints of the ``compare`` study's rows ``labels`` for one seed, from their records."""
     from .errors import StfbenchError
+    from .records import retrain_command
     from .studies import STUDIES
     from .tables import load_runs
 
@@ -152,8 +153,8 @@ def study_checkpoints(runs_dir: Path, preset: str, seed: int, labels: Sequence[s
         path = Path(record["checkpoint"] or "")
         if not path.is_file():
             raise StfbenchError(
-                f"{label} seed {seed}: checkpoint {path} is not on this machine (checkpoints are not "
-                "committed); rerun the study here to recreate it"
+                f"{label} seed {seed}: checkpoint {path} is not on this machine (checkpoints are not committed); "
+                f"remake it, and no record, with `{retrain_command(record['config'], path.parent)}`"
             )
         out.append((label, path))
     return out

@@ -122,7 +122,7 @@ DIR_MODE = 0o777 & ~_UMASK
 
 
 def write_bytes_atomic(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` via a temporary sibling and a rename, with the user's umask.
+    """Write ``data`` to ``path`` via a temporary sibling, flushed to disk, and a rename, with the user's umask.
 
     An ``OSError`` (a full disk, a read-only folder, a file where a folder is needed) becomes one
     :class:`~stfbench.errors.StfbenchError` naming ``path``; what ``path`` held before is untouched.
@@ -137,6 +137,8 @@ def write_bytes_atomic(path: Path, data: bytes) -> None:
         with os.fdopen(fd, "wb") as f:
             os.fchmod(f.fileno(), FILE_MODE)
             f.write(data)
+            f.flush()
+            os.fsync(f.fileno())  # before the rename: a crash leaves the old file or the new, never an empty one
         os.replace(tmp, path)
     except OSError as err:
         if tmp is not None:

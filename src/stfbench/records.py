@@ -39,6 +39,26 @@ def config_hash(config: dict[str, Any]) -> str:
     return hashlib.sha256(json.dumps(config, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
+def retrain_command(config: dict[str, Any], checkpoints: Path | str) -> str:
+    """The ``stfbench run`` that remakes the checkpoint of the run ``config`` describes in ``checkpoints``
+    (its name is the config's hash) and touches no record of it: the run again, into a scratch
+    ``--runs``. On the machine that made the record, the model is the same bit for bit. A real dataset's
+    kind needs its path after it (``semantickitti:PATH``: the record keeps the kind, not the path)."""
+    import re
+
+    inner = config["variant"].partition("[")[2].rstrip("]")
+    sets = "".join(f" --set {kv}" for kv in re.split(r",(?=\w+=)", inner) if kv)
+
+    def data(kind: str) -> str:
+        return kind if kind.startswith("synthetic") else f"{kind}:PATH"
+
+    split = f" --split {config['target_split']}" if "target_split" in config else ""
+    return (f"stfbench run --method {config['method']}{sets} --seeds {config['seed']} --preset {config['preset']} "
+            f"--source {data(config['source'])} --target {data(config['target'])}{split} "
+            f"--threads {config.get('threads', 1)} --device {config.get('device', 'cpu')} "
+            f"--checkpoints {checkpoints} --runs /tmp/stfbench-retrain")  # fmt: skip
+
+
 def variant_folder(runs_dir: Path, source: str, target: str, preset: str, variant: str) -> Path:
     """``<runs>/<source>-to-<target>/<preset>/<variant>``: the records of one method variant, one per seed."""
     return Path(runs_dir) / f"{source}-to-{target}" / preset / variant
@@ -127,6 +147,10 @@ def config_differences(old: Any, new: Any, where: str = "") -> list[str]:
     return [] if old == new else [f"{where}: {old!r} -> {new!r}"]
 
 
+class LockedError(StfbenchError):
+    """Another process holds a record's lock (it is running that record)."""
+
+
 class RecordLock:
     """An exclusive, non-blocking lock on one record (``.<name>.lock`` beside it), held while it runs.
 
@@ -151,7 +175,7 @@ class RecordLock:
                 except BlockingIOError:
                     holder = os.pread(fd, 64, 0).decode(errors="replace").strip() or "unknown"
                     os.close(fd)
-                    raise StfbenchError(
+                    raise LockedError(
                         f"{self.path.with_name(self.path.name[1:-5])}: another stfbench process (pid {holder}) is "
                         "running this record; wait for it to finish or stop it"
                     ) from None
@@ -214,11 +238,20 @@ def run_parts(record: dict[str, Any]) -> RunCost | None:
     checkpoint adds the training seconds the checkpoint kept (``train_s_before_resume``); records made
     before checkpoints kept them timed only the last ``T - r`` iterations after a resume at ``r`` of
     ``T``, and their training is counted at that rate over all ``T`` (``scaled``; unknown if ``r = T``)."""
-    timing, training = record.get("timing"), record.get("training") or {}
-    if not isinstance(timing, dict) or not isinstance(timing.get("train_s"), int | float):
+    timing, training = record.get("timing"), record.get("training")
+    training = training if isinstance(training, dict) else {}
+
+    def number(value: Any) -> bool:
+        return isinstance(value, int | float) and not isinstance(value, bool)
+
+    if not isinstance(timing, dict) or not number(timing.get("train_s")):
+        return None
+    if not all(number(timing[k]) for k in ("data_s", "eval_s", "train_s_before_resume") if k in timing):
         return None
     fixed = float(timing.get("data_s", 0.0)) + float(timing.get("eval_s", 0.0))
     total, resumed = training.get("iterations"), training.get("resumed_at")
+    if not all(v is None or number(v) for v in (total, resumed)):
+        return None
     if "train_s_before_resume" in timing:
         return RunCost(fixed, timing["train_s"] + timing["train_s_before_resume"], False)
     if not resumed:
@@ -274,19 +307,21 @@ def metrics(confusion: WeatherConfusion) -> dict[str, Any]:
     return {p: {tag: r.as_dict() for tag, r in confusion.scores(p).items()} for p in PROTOCOLS}
 
 
-#: What decides a run's numbers in the repository: ``+dirty`` means one of these has uncommitted changes.
-#: Results (``results/``), the README and tests do not count, so writing records never makes a run "dirty".
+#: What decides a run's numbers in the repository: ``+dirty`` means one of these has uncommitted changes
+#: or a file git does not track (a new method file). Results (``results/``), the README and tests do not
+#: count, so writing records never makes a run "dirty".
 CODE_PATHS = ("src", "methods", "pyproject.toml")
 
 
 def git_commit() -> str | None:
-    """The commit of the code that makes this run, ``+dirty`` where :data:`CODE_PATHS` have changes."""
+    """The commit of the code that makes this run, ``+dirty`` where :data:`CODE_PATHS` have changes or
+    untracked files (ignored ones, ``__pycache__``, do not count)."""
     here = Path(__file__).resolve().parent
     try:
         out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True, timeout=5)
         top = subprocess.run(["git", "rev-parse", "--show-toplevel"], cwd=here, capture_output=True, text=True,
                              timeout=5).stdout.strip() or str(here)  # fmt: skip
-        status = ["git", "status", "--porcelain", "--untracked-files=no", "--", *CODE_PATHS]
+        status = ["git", "status", "--porcelain", "--untracked-files=normal", "--", *CODE_PATHS]
         dirty = subprocess.run(status, cwd=top, capture_output=True, text=True, timeout=5)
     except (OSError, subprocess.SubprocessError):
         return None
@@ -312,4 +347,31 @@ def environment(device: str, threads: int) -> dict[str, Any]:
         "device": device,
         "threads": threads,
         "git_commit": git_commit(),
+        "plugins": plugin_digests(),
     }
+
+
+def plugin_digests() -> dict[str, str]:
+    """Each plug-in module of ``$STFBENCH_PLUGINS`` (a ``.py`` file or a module name), with a digest of
+    its source files: a method loaded from outside the repository is named by its contents, which its
+    commit cannot do."""
+    import importlib.util
+    import os
+
+    from .registry import ENV
+
+    out = {}
+    for name in (n.strip() for n in os.environ.get(ENV, "").split(",") if n.strip()):
+        if name.endswith(".py"):
+            files = [Path(name)]
+        else:
+            spec = importlib.util.find_spec(name)
+            origin = Path(spec.origin) if spec is not None and spec.origin else None
+            files = ([] if origin is None else sorted(origin.parent.rglob("*.py")) if origin.name == "__init__.py"
+                     else [origin])  # fmt: skip
+        h = hashlib.sha256()
+        for f in files:
+            if f.is_file():
+                h.update(f.name.encode() + b"\0" + f.read_bytes())
+        out[name] = h.hexdigest()[:16] if files else "not found"
+    return out

@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
@@ -45,7 +46,7 @@ import numpy as np
 from .corruptions import CorruptedTree, open_tree, write_tree
 from .errors import StfbenchError
 from .metrics import ConfusionMatrix, dense, iou_counts, mean_iou
-from .records import read_complete, write_record
+from .records import LockedError, read_complete, retrain_command, write_record
 from .stats import REPS, Difference, bootstrap_counts
 
 FORMAT = "stfbench-robustness/2"  # /1 kept no per-scan counts
@@ -125,6 +126,7 @@ class Job:
     run: Mapping[str, Any]
     record: Path
     checkpoint: Path
+    force: bool = False  # replace a standing record of the same run and tree (``--force``)
 
 
 def plan(
@@ -147,7 +149,7 @@ def plan(
         if older is not None and older != (run["config_hash"], digest):
             conflicts.append(path)  # an older record of another run or tree: replaced only with force, as any other
             continue
-        todo.append(_job(label, run, name, out, checkpoints))
+        todo.append(_job(label, run, name, out, checkpoints, force))
     if conflicts:
         raise StfbenchError(f"robustness records of another run or tree exist where these would be written: "
                             f"{conflicts[0]}" + (f" and {len(conflicts) - 1} more" if len(conflicts) > 1 else "")
@@ -163,8 +165,9 @@ def require_checkpoints(jobs: Sequence[Job]) -> None:
         j = missing[0]
         raise StfbenchError(
             f"{j.label} seed {j.run['config']['seed']}: checkpoint {j.checkpoint} is not here (checkpoints are not "
-            f"committed; {len(missing)} of {len(jobs)} runs lack one): give --checkpoints, or retrain with "
-            f"`stfbench study compare --preset {j.run['config']['preset']} --force` (the same numbers on this machine)"
+            f"committed; {len(missing)} of {len(jobs)} runs lack one): give --checkpoints, or remake it, and no "
+            f"record, with `{retrain_command(j.run['config'], j.checkpoint.parent)}` (the same model on the "
+            "machine that made the record)"
         )  # fmt: skip
 
 
@@ -183,8 +186,9 @@ def unscored(study_runs: Sequence[tuple[str, Mapping[str, Any]]], name: str, out
     return todo
 
 
-def _job(label: str, run: Mapping[str, Any], name: str, out: Path, checkpoints: Path) -> Job:
-    return Job(label, run, robustness_path(out, name, run["config"]), Path(checkpoints) / f"{run['config_hash']}.pt")
+def _job(label: str, run: Mapping[str, Any], name: str, out: Path, checkpoints: Path, force: bool = False) -> Job:
+    checkpoint = Path(checkpoints) / f"{run['config_hash']}.pt"
+    return Job(label, run, robustness_path(out, name, run["config"]), checkpoint, force)
 
 
 def robustness_path(out: Path, tree: str, config: Mapping[str, Any]) -> Path:
@@ -264,6 +268,7 @@ def evaluate_run(job: Job, tree: CorruptedTree, digest: str, device: str = "cpu"
 
     t0 = time.perf_counter()
     state, model, _ = load_model(job.checkpoint)
+    model = model.to(device)  # the inputs go to ``device`` in the forward
     final = (job.run.get("training") or {}).get("iterations")
     if state["config_hash"] != job.run["config_hash"] or state["iteration"] != final:
         cfg = job.run["config"]
@@ -427,13 +432,27 @@ def run_all(
     report: Callable[[Job, float], None] | None = None, progress=None,
 ) -> None:  # fmt: skip
     """Evaluate ``jobs`` one after another (each record is written as it finishes, so an interrupted
-    evaluation keeps the finished ones and the same command goes on)."""
+    evaluation keeps the finished ones and the same command goes on). Each holds its record's lock, as
+    a training run does: a second process scoring the same runs skips those the first holds or has
+    finished, and clears what an interrupted write left behind."""
     from .engine.train import configure_torch
+    from .formats import remove_stale_temporaries
+    from .records import RecordLock
 
     configure_torch(threads, device)
     for job in jobs:
         t0 = time.perf_counter()
-        evaluate_run(job, tree, digest, device, progress)
+        try:
+            with RecordLock(job.record):
+                remove_stale_temporaries(job.record)
+                standing = None if job.force else _standing(job.record)
+                if standing is not None and (standing["run_hash"], standing["tree"].get("digest")) == (
+                    job.run["config_hash"], digest):  # fmt: skip
+                    continue  # another process finished it meanwhile
+                evaluate_run(job, tree, digest, device, progress)
+        except LockedError as err:
+            print(f"skipped: {err}", file=sys.stderr)
+            continue
         if report:
             report(job, time.perf_counter() - t0)
 

@@ -251,7 +251,9 @@ def bootstrap_counts(
     arrays of a group are evaluated on the same scans, so they share each draw of scans. Every draw picks
     ``S`` seeds with replacement (one pick for all groups), then for each group and picked seed ``N_g``
     scans with replacement; ``statistic`` gets the ``(..., S)`` mIoUs ``m[g][j]`` of the resampled sums.
-    ``P(improvement)`` is the share of draws above zero, or below it where ``lower_is_better``.
+    ``P(improvement)`` is the share of draws above zero, or below it where ``lower_is_better``. A draw
+    whose statistic is undefined (NaN, a ratio over a zero mIoU) is left out of the interval and of
+    ``P(improvement)`` alike, so that the two speak of the same draws.
     """
     if any(g[0].shape[1] == 0 for g in groups):  # no scan of this weather
         return Difference(math.nan, math.nan, math.nan, math.nan, tuple(seeds))
@@ -279,6 +281,9 @@ def bootstrap_counts(
         with np.errstate(invalid="ignore", divide="ignore"):
             draws.append(statistic(mious).mean(1))
     draws = np.concatenate(draws)
-    low, high = np.nanpercentile(draws, [2.5, 97.5])
+    draws = draws[np.isfinite(draws)]  # a draw whose statistic is undefined counts in neither number
+    if draws.size == 0:
+        return Difference(scale * point, math.nan, math.nan, math.nan, tuple(seeds))
+    low, high = np.percentile(draws, [2.5, 97.5])
     better = np.mean(draws < 0) if lower_is_better else np.mean(draws > 0)
     return Difference(scale * point, scale * float(low), scale * float(high), float(better), tuple(seeds))

@@ -1,10 +1,13 @@
 """Data-parallel training across processes: ``torchrun --nproc-per-node N -m stfbench run ...``.
 
-Each rank takes its share of every global batch; after the backward pass the gradients of the
-backbone and of the method's modules are averaged with one all-reduce each (gloo on CPU, nccl on
-GPUs) - what ``DistributedDataParallel`` does, done by hand because methods call the backbone several
-times per step (DDP's reducer expects one forward per backward). Evaluation shards the target scans
-and merges the per-scan confusion matrices; rank 0 writes the record.
+Each rank takes its share of every global batch, the very scans a single process would train on at
+those positions (every rank draws the whole batch's augmentations and keeps its own, so no rank repeats
+another's draws); the step's torch seed and the method's generator are the rank's own. After the
+backward pass the gradients of the backbone and of the method's modules are averaged with one
+all-reduce each (gloo on CPU, nccl on GPUs) - what ``DistributedDataParallel`` does, done by hand
+because methods call the backbone several times per step (DDP's reducer expects one forward per
+backward). Evaluation shards the target scans and merges the per-scan confusion matrices; rank 0
+writes the record.
 """
 
 from __future__ import annotations

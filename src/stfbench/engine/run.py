@@ -6,7 +6,9 @@ processes with ``torchrun``.
 from __future__ import annotations
 
 import os
+import re
 import time
+import traceback
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
@@ -39,7 +41,7 @@ from .ddp import SOLO, World, init_world
 from .evaluate import evaluate
 from .presets import Preset, get_preset
 from .stop import Interrupted, NotStarted, init_worker, requested, sigint_blocked
-from .train import configure_torch, load_checkpoint, train
+from .train import check_device, configure_torch, load_checkpoint, train
 
 
 @dataclass
@@ -76,10 +78,13 @@ def resolve(request: Request) -> tuple[Preset, DataSpec, DataSpec, list[Job]]:
     if request.split is not None and request.split not in target.dataset.SPLITS:
         raise StfbenchError(f"--split {request.split!r}: {target.dataset.format} has the splits "
                             f"{', '.join(target.dataset.SPLITS)}")  # fmt: skip
-    if request.device.startswith("cuda") and not torch.cuda.is_available():
-        raise StfbenchError(f"--device {request.device}: CUDA is not available on this machine")
-    if request.device not in ("cpu",) and not request.device.startswith("cuda"):
-        raise StfbenchError(f"--device {request.device!r}: expected cpu or cuda[:N]")
+    split = request.split or target.dataset.eval_split
+    where = [None if spec.path is None else spec.path.resolve() for spec in (source, target)]
+    if source.kind == target.kind and where[0] == where[1] and split == source.dataset.train_split:
+        raise StfbenchError(f"--target {target} --split {split}: that is the split --source {source} trains on; a "
+                            "model scored on its own training scans measures nothing of generalisation (evaluate "
+                            f"another split of {', '.join(target.dataset.SPLITS)})")  # fmt: skip
+    check_device(request.device)
     names = list(METHODS) if request.methods == ["all"] else request.methods
     if request.sets and len(names) != 1:
         raise StfbenchError("--set applies to one method; name exactly one with --method")
@@ -230,6 +235,24 @@ def _keyed(request: Request, preset: Preset, source: DataSpec, target: DataSpec,
     return (*_plan(request, jobs), n_train)
 
 
+def _failure(err: BaseException) -> StfbenchError:
+    """A failed run's error as the CLI prints it: a :class:`StfbenchError` as it is; any other (a
+    plug-in's ``IndexError``) as its type, its message and the innermost line outside stfbench's core
+    that raised it (the plug-in's own), in this process or in a ``--jobs`` worker (whose traceback
+    comes as text), so that one bug fails one run, readably."""
+    if isinstance(err, StfbenchError):
+        return err
+    remote = getattr(err.__cause__, "tb", None)  # concurrent.futures' _RemoteTraceback: the worker's text
+    frames = (re.findall(r'File "([^"]+)", line (\d+), in (\S+)', remote) if isinstance(remote, str) else
+              [(f.filename, f.lineno, f.name) for f in traceback.extract_tb(err.__traceback__)])  # fmt: skip
+    core = str(Path(__file__).resolve().parents[1])  # the innermost line outside the core: the plug-in's
+    frames = [f for f in frames if not str(f[0]).startswith(core)] or frames
+    where = f" (raised at {frames[-1][0]}:{frames[-1][1]}, in {frames[-1][2]})" if frames else ""
+    wrapped = StfbenchError(f"{type(err).__name__}: {err}{where}")
+    wrapped.__cause__ = err
+    return wrapped
+
+
 def _worker(job: Job, request: Request) -> dict[str, Any]:
     return execute(job, request)
 
@@ -370,8 +393,8 @@ def run(
                 rec, err = execute(job, request, world, progress), None
             except Interrupted:
                 raise
-            except (StfbenchError, RuntimeError) as e:  # one failing run does not stop the others
-                rec, err = None, e
+            except Exception as e:  # one failing run does not stop the others
+                rec, err = None, _failure(e)
             results.append((job, rec, err))
             if report:
                 report(job, rec, err, False)
@@ -400,6 +423,7 @@ def _run_pool(
             job = futures[future]
             err = future.exception()
             rec = None if err else future.result()
+            err = None if err is None else _failure(err)
             results.append((job, rec, err))
             if report:
                 report(job, rec, err, False)
@@ -438,7 +462,7 @@ def evaluate_checkpoint(
         raise StfbenchError(f"--scans {scans}: expected an integer >= 1")
     if export is not None and Path(export).exists() and not Path(export).is_dir():
         raise StfbenchError(f"--export-predictions {export}: is a file, not a folder")
-    configure_torch(threads, device)
+    configure_torch(threads, check_device(device))
     state, model, preset = load_model(Path(checkpoint))
     model = model.to(device)
     if scans is not None:

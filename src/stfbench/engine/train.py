@@ -48,6 +48,20 @@ class Trained:
     seconds_before: float | None = 0.0  # training seconds before a resume, from the checkpoint (None: unknown)
 
 
+def check_device(device: str, option: str = "--device") -> str:
+    """``device`` if this machine can run on it (``cpu``, or ``cuda[:N]`` with CUDA present); else an
+    error naming the option, before any data is read or written."""
+    if not (device == "cpu" or device == "cuda" or (device.startswith("cuda:") and device[5:].isdigit())):
+        raise StfbenchError(f"{option} {device!r}: expected cpu or cuda[:N]")
+    if device.startswith("cuda"):
+        if not torch.cuda.is_available():
+            raise StfbenchError(f"{option} {device}: CUDA is not available on this machine")
+        index = int(device[5:] or 0)
+        if index >= torch.cuda.device_count():
+            raise StfbenchError(f"{option} {device}: this machine has {torch.cuda.device_count()} CUDA device(s)")
+    return device
+
+
 def configure_torch(threads: int, device: str) -> None:
     torch.set_num_threads(threads)
     torch.use_deterministic_algorithms(True, warn_only=device.startswith("cuda"))
@@ -89,6 +103,7 @@ def _save(path: Path, payload: dict[str, Any]) -> None:
 
 CHECKPOINT_FORMAT = "stfbench-checkpoint/1"
 _CHECKPOINT_KEYS = ("config_hash", "config", "iteration", "backbone_name", "backbone_params", "backbone", "curve")
+_CHECKPOINT_CONFIG_KEYS = ("method", "variant", "seed", "schedule")  # what `eval` and the figures read
 
 
 def one_line(err: BaseException) -> str:
@@ -119,6 +134,8 @@ def load_checkpoint(path: Path) -> dict[str, Any]:
     if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
         raise StfbenchError(f"{path}: not an stfbench checkpoint (no format {CHECKPOINT_FORMAT!r})")
     missing = [k for k in _CHECKPOINT_KEYS if k not in state]
+    missing += [f"config.{k}" for k in _CHECKPOINT_CONFIG_KEYS if isinstance(state.get("config"), dict)
+                and k not in state["config"]]  # fmt: skip
     if missing or not isinstance(state["backbone"], dict) or not isinstance(state["config"], dict):
         raise StfbenchError(
             f"{path}: a damaged stfbench checkpoint (missing or malformed: {', '.join(missing) or 'backbone'})"
@@ -137,6 +154,21 @@ def load_model(path: Path) -> tuple[dict[str, Any], Backbone, Preset]:
     except (KeyError, TypeError, RuntimeError, StfbenchError) as err:
         raise StfbenchError(f"{path}: a damaged stfbench checkpoint ({type(err).__name__}: {one_line(err)})") from None
     return state, model.eval(), preset
+
+
+def step_scans(method: Method, source, order, it: int, preset: Preset, streams: Streams, world: World = SOLO):
+    """This process's share of step ``it``'s training scans: the global batch ``order`` gives, each
+    through the method's augmentation (one generator for the batch, drawn position by position), then
+    the base augmentation (a generator per position). Every rank augments the whole global batch and
+    keeps its own positions, so that a data-parallel run trains on exactly the scans a single process
+    does (a rank that drew only its own positions would repeat rank 0's draws)."""
+    batch = [int(i) for i in order[it * preset.batch_size : (it + 1) * preset.batch_size]]
+    mine = world.shard(list(range(len(batch))))  # positions in the global batch
+    aug_rng = streams.generator("augment", it)
+    scans = [method.augment(source[i], aug_rng, source) for i in batch]
+    base = preset.augmentation  # after the method's, as the loaders transform a mixed scan; same draws
+    return [A.global_transform(scans[k], streams.generator("base-augment", it, k), base.rotate, base.scale, base.flip)
+            for k in mine]  # fmt: skip
 
 
 def train(
@@ -199,15 +231,10 @@ def train(
         if modules is not None:
             modules.train()
         for it in range(start, total):
-            batch = [int(i) for i in order[it * preset.batch_size : (it + 1) * preset.batch_size]]
-            mine = world.shard(list(range(len(batch))))  # positions in the global batch
-            aug_rng = streams.generator("augment", it)
-            scans = [method.augment(source[batch[k]], aug_rng, source) for k in mine]
-            base = preset.augmentation  # after the method's, as the loaders transform a mixed scan; same draws
-            scans = [A.global_transform(s, streams.generator("base-augment", it, k), base.rotate, base.scale,
-                                        base.flip) for s, k in zip(scans, mine, strict=True)]  # fmt: skip
-            torch.manual_seed(streams.torch_seed("step", it))
-            step = Step(backbone, scans, it, total, streams.generator("method", it), device, source,
+            scans = step_scans(method, source, order, it, preset, streams, world)
+            rank = () if world.size == 1 else (world.rank,)  # each rank its own draws; one process: as ever
+            torch.manual_seed(streams.torch_seed("step", it, *rank))
+            step = Step(backbone, scans, it, total, streams.generator("method", it, *rank), device, source,
                         preset.class_weighting, preset.autocast, preset.lovasz)  # fmt: skip
             for g in optimizer.param_groups:
                 g["lr"] = preset.learning_rate(it, total)

@@ -1,6 +1,6 @@
 """The README's measured tables, kept equal to the records: each sits between two marker lines,
 
-    <!-- stfbench table NAME: made by `stfbench table NAME --readme`; edit the records, not this -->
+    <!-- stfbench table NAME: made by `stfbench table NAME --readme README.md`; edit the records, not this -->
     ...
     <!-- end stfbench table NAME -->
 
@@ -21,7 +21,8 @@ from ..formats import write_bytes_atomic
 
 
 def begin(name: str) -> str:
-    return f"<!-- stfbench table {name}: made by `stfbench table {name} --readme`; edit the records, not this -->"
+    made = f"`stfbench table {name} --readme README.md`"
+    return f"<!-- stfbench table {name}: made by {made}; edit the records, not this -->"
 
 
 def end(name: str) -> str:
