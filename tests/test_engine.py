@@ -279,6 +279,10 @@ def test_a_dry_run_says_what_would_be_reused_resumed_and_run_with_estimates_and_
     out = capsys.readouterr().out
     assert "reuse  source_only seed 0: complete" in out and "resume source_only seed 1 at step 3 of 6: about" in out
     assert "3 runs: 1 complete, 2 to run (1 resumed from a checkpoint); nothing was run." in out
+    spent = timing["data_s"] + timing["train_s"] + timing["eval_s"]  # what the complete one cost, by its clock
+    assert f"The complete ones took {spent / 3600:.1f} h by their records' clocks (1 run, median {spent / 60:.1f}" in (
+        out
+    )
     assert {p: p.stat().st_mtime_ns for p in tmp_path.rglob("*") if p.is_file()} == files  # nothing written
     (tmp_path / "ck" / f"{planned[1].job.hash}.pt").write_bytes(b"not a checkpoint")
     assert main(argv) == 1  # the run would stop at that checkpoint: the dry run says so, and fails

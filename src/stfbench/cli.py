@@ -247,7 +247,10 @@ def _dry_run(groups: list[list], jobs: int) -> int:
     """``--dry-run``: one line per run (reuse, resume, run or fail, with its estimate), then the totals. Each
     group is one request, run after the one before with its own ``jobs`` workers, so its wall time is at
     least its longest run and at least its sum over ``jobs``."""
+    from statistics import median
+
     from .engine.run import first_of_each, wall_seconds
+    from .records import read_record, run_seconds
 
     planned = first_of_each(groups)
     for p in planned:
@@ -266,6 +269,13 @@ def _dry_run(groups: list[list], jobs: int) -> int:
     print(f"\n{len(planned)} runs: {len(planned) - len(todo) - len(failing)} complete, {len(todo)} to run "
           f"({sum(p.action == 'resume' for p in todo)} resumed from a checkpoint)"
           + (f", {len(failing)} would fail" if failing else "") + "; nothing was run.")  # fmt: skip
+    spent = [run_seconds(read_record(p.job.record)) for p in planned if p.action == "reuse"]
+    if any(t is not None for t in spent):
+        timed = [t for t in spent if t is not None]
+        print(f"The complete ones took {sum(timed) / 3600:.1f} h by their records' clocks ({len(timed)} "
+              f"run{'s' * (len(timed) != 1)}, median "
+              f"{median(timed) / 60:.1f} min a run" + (f"; {len(spent) - len(timed)} cannot say" if
+              len(timed) < len(spent) else "") + ").")  # fmt: skip
     if known:
         hours, wall = sum(p.estimate for p in known) / 3600, wall_seconds(groups, jobs)
         unknown = f", not counting {len(todo) - len(known)} without an estimate" if len(known) < len(todo) else ""
