@@ -41,7 +41,10 @@ Paper (Algorithm 1, eqs 1-7), with the decisions where it is silent:
   ``L_after`` alike, with and without the drop, so every Table III row carries the same Lovász weight.
   Under the papers' plain cross-entropy (the ``plain_ce`` study) lga keeps its eq. 4 class weights: they
   are part of the method. Defaults alpha 1, eta 0.1, kappa 1 (the paper gives no values, only
-  alpha >= 1, eta >= 0).
+  alpha >= 1, eta >= 0). The paper's text and its eq. 7 disagree on ``L_ent``: the text adds it "to
+  mitigate network overconfidence", but minimising ``+eta L_ent`` with ``eta >= 0`` *lowers* the
+  entropy, sharpening the predictions. lga follows eq. 7 as written (the released code has no entropy
+  term at all); ``--set eta=-0.1`` is the text's reading, a confidence penalty, and ``eta=0`` removes it.
 * Components (``--set circular=... local=... drop=...``), the seven rows of the paper's Table III:
   with ``drop=false`` there is no DQN and no region drop; the second term is the
   ``(1 + kappa s_i)``-weighted loss of the SJ branch itself, so C and L still act through ``s_i``.
@@ -89,7 +92,7 @@ class Params:
     region: float = param(1.0, "region cell size, m", gt=0)
     cue_dim: int = param(16, "width of phi and the MLP", ge=1)
     alpha: float = param(1.0, "weight of L_after", ge=0)
-    eta: float = param(0.1, "weight of L_ent", ge=0)
+    eta: float = param(0.1, "weight of L_ent (eq 7; < 0: the text's confidence penalty, module docstring)")
     kappa: float = param(1.0, "vulnerability reweighting", ge=0)
     intensity_sigma: float = param(1.0, "SJ intensity noise (released: 1.0)", ge=0)
     gt_lambda: float = param(0.5, "penalty on gt_ratio", ge=0)
@@ -240,7 +243,10 @@ class LGA(Method):
             for _ in range(p.drops):
                 region, ratio = self._choose(voxel_region, rest, inputs, step.rng, taken, cache)
                 taken.add(region)
-                rows = torch.from_numpy(np.flatnonzero(voxel_region == region)).to(step.device)
+                mine = np.flatnonzero(voxel_region == region)
+                if not len(mine):  # its voxels all went to a neighbour (a float32 point on a cell edge)
+                    mine = np.unique(cues.inverse[index == region])
+                rows = torch.from_numpy(mine).to(step.device)
                 g_region = self.adapter(rows, *inputs).mean(0)  # the chosen region's cues, with gradient
                 state = torch.cat([g_region, rest[region].to(step.device)])
                 keep &= P.drop_region(index, region, self.dqn.config.ratios[ratio], step.rng)

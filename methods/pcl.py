@@ -10,11 +10,13 @@ of the batch; with scale ``s`` = 12,
 ``L_PCL = -log( e^(s r_i . w~_y) / (e^(s r_i . w~_y) + sum_(j: y_j != y_i) e^(s r_i . r_j)) )``,
 similarities below 1e-6 left out of the negatives, weight 1 beside the cross-entropy.
 
-**An approximate re-implementation** of PointDR's adaptation, which is not published: every supervised
-labelled point is a sample; the negatives come from ``samples`` points drawn at random from the batch
-(the ``N x N`` similarities of a whole batch would not fit); the classifier is the backbone's own
-(:attr:`stfbench.backbones.Backbone.classifier_weight`), so the proxies move with it; one view, the
-training scan (a single source has no second domain; the base augmentation varies it).
+**An approximate re-implementation** of PointDR's adaptation, which is not published: the samples are
+``samples`` supervised labelled points drawn at random from the batch, each one an anchor against its
+class's proxy and the drawn points of other classes (the ``N x N`` similarities of a whole batch would
+not fit; the contrastive term's gradient reaches the drawn points, the cross-entropy every point); the
+classifier is the backbone's own (:attr:`stfbench.backbones.Backbone.classifier_weight`), so the proxies
+move with it; one view, the training scan (a single source has no second domain; the base augmentation
+varies it).
 """
 
 from __future__ import annotations

@@ -468,6 +468,11 @@ def test_batch_class_weights_are_the_batchs_and_another_word_is_refused():
     assert float(cross_entropy(out, labels, "batch")) == float(cross_entropy(out, labels, class_weights(labels)))
     with pytest.raises(StfbenchError, match="weight='bacth': expected a tensor of class weights, 'batch' or None"):
         cross_entropy(out, labels, "bacth")
+    # both weights, torch's convention: sum_i w_i CE_i / sum_i w_i, w_i = class weight x point weight
+    c, p = torch.rand(19, generator=g) + 0.5, torch.rand(200, generator=g) + 0.5
+    w = c[labels] * p
+    by_hand = (w * torch.nn.functional.cross_entropy(logits, labels, reduction="none")).sum() / w.sum()
+    assert float(cross_entropy(out, labels, c, point_weight=p)) == pytest.approx(float(by_hand))
 
 
 def test_two_run_seeds_give_two_dqn_initialisations_and_one_seed_one():

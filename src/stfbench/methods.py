@@ -202,8 +202,8 @@ def cross_entropy(
         if weight is None:
             return loss.mean()
         return loss.sum() / weight[labels[mask]].sum()
-    pw = point_weight[mask]
-    return (loss * pw).sum() / pw.sum().clamp_min(1e-12)
+    w = point_weight[mask] * (1.0 if weight is None else weight[labels[mask]])  # the product of the two
+    return (loss * point_weight[mask]).sum() / w.sum().clamp_min(1e-12)
 
 
 class Method:
