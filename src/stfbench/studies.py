@@ -32,7 +32,10 @@ III has no row with all three components off; its seven rows are the ones below,
 diagnostic row the paper does not have: lga's loss (class weights and entropy term, eqs. 4-7) on
 the SJ branch with no cues (``kappa=0``) and no drop, which separates the loss from the adapter; and two
 rows whose drop removes a share that can matter (issue #12: the paper's one 1 m cell per scan removes
-well under 1 % of the points): LiDARWeather with 8 m cells, and lga dropping 8 regions of 8 m.
+well under 1 % of the points): LiDARWeather with 8 m cells, and lga dropping 8 regions of 8 m. A last
+row takes the released SJ's intensity noise away (``intensity_sigma=0``: its sigma of 1.0 on [0, 1]
+intensities saturates most jittered returns, and the range view reads intensity as a channel), to
+say how much of what SJ costs a model on its own source comes from that noise.
 """
 
 from __future__ import annotations
@@ -135,6 +138,8 @@ STUDIES: Registry[Study] = Registry.of(
             _cld(True, False, True), _cld(False, True, True), _cld(False, False, True), _cld(True, True, True),
             Row("LiDARWeather, 8 m regions (not in the paper)", "lidarweather", {"region": "8"}),
             Row("C ✓ L ✓ Drop ✓, 8 regions of 8 m (not in the paper)", "lga", {"drops": "8", "region": "8"}),
+            Row("LiDARWeather, SJ without intensity noise (not in the paper)", "lidarweather",
+                {"intensity_sigma": "0"}),
         ), "LiDARWeather", THINGS6, "table3", seeds=(0, 1, 2)),
         Study("synlidar", "Synthetic SynLiDAR-like -> STF-like (Table IV layout)", "synthetic-synlidar",
               None, "Source-only", CLASS_NAMES, "table4", ordering=ORDERING, seeds=(0, 1, 2),
