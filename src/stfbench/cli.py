@@ -250,7 +250,6 @@ def _dry_run(groups: list[list], jobs: int) -> int:
     from statistics import median
 
     from .engine.run import first_of_each, wall_seconds
-    from .records import read_record, run_seconds
 
     planned = first_of_each(groups)
     for p in planned:
@@ -269,7 +268,7 @@ def _dry_run(groups: list[list], jobs: int) -> int:
     print(f"\n{len(planned)} runs: {len(planned) - len(todo) - len(failing)} complete, {len(todo)} to run "
           f"({sum(p.action == 'resume' for p in todo)} resumed from a checkpoint)"
           + (f", {len(failing)} would fail" if failing else "") + "; nothing was run.")  # fmt: skip
-    spent = [run_seconds(read_record(p.job.record)) for p in planned if p.action == "reuse"]
+    spent = [p.estimate for p in planned if p.action == "reuse"]
     if any(t is not None for t in spent):
         timed = [t for t in spent if t is not None]
         print(f"The complete ones took {sum(timed) / 3600:.1f} h by their records' clocks ({len(timed)} "

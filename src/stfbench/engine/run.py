@@ -33,6 +33,7 @@ from ..records import (
     load_record,
     metrics,
     record_path,
+    run_seconds,
     step_statistics,
     write_record,
 )
@@ -308,7 +309,8 @@ class Planned:
     """What :func:`run` would do with one job: ``reuse`` its complete record, ``resume`` it from its
     checkpoint at step ``at`` of ``total``, ``run`` it, or ``fail`` (its checkpoint cannot be read: the
     run would stop there); ``estimate``: its seconds and what they are from, or why it would fail
-    (:class:`~stfbench.records.RunCosts`; None: nothing to go by)."""
+    (:class:`~stfbench.records.RunCosts`; None: nothing to go by); for a reused record, what it cost by
+    its own clock."""
 
     job: Job
     action: str
@@ -330,7 +332,8 @@ def preview(
     todo, reuse, n_train = _keyed(request, preset, source, target, jobs, progress)
     total = preset.total_iterations(n_train)
     costs = costs or RunCosts(request.runs_dir)
-    planned = {id(job): Planned(job, "reuse", total, total) for job, _ in reuse}
+    planned = {id(job): Planned(job, "reuse", total, total, run_seconds(record), "its record's clock")
+               for job, record in reuse}  # fmt: skip
     for job in todo:
         at = 0
         if job.checkpoint.is_file() and not request.force:
