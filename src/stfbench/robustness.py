@@ -47,7 +47,7 @@ from .corruptions import CorruptedTree, open_tree, write_tree
 from .errors import StfbenchError
 from .metrics import ConfusionMatrix, dense, iou_counts, mean_iou
 from .records import LockedError, read_complete, retrain_command, write_record
-from .stats import REPS, Difference, bootstrap_counts
+from .stats import REPS, Difference, bootstrap_many
 
 FORMAT = "stfbench-robustness/2"  # /1 kept no per-scan counts
 CLEAN = "clean"
@@ -410,10 +410,9 @@ def paired_differences(
         return np.mean(list(_rr(mine, clean_a).values()), axis=0) - np.mean(list(_rr(base, clean_b).values()), axis=0)
 
     group = [[*stacks(records), *stacks(baseline)]]
-    return (
-        bootstrap_counts(group, mce_diff, protocol, False, reps, seed, common, scale=100.0, lower_is_better=True),
-        bootstrap_counts(group, mrr_diff, protocol, False, reps, seed, common, scale=100.0),
-    )
+    ce, rr = bootstrap_many(group, [(mce_diff, 100.0, True), (mrr_diff, 100.0, False)], protocol, False, reps, seed,
+                            common)  # fmt: skip
+    return ce, rr
 
 
 def load_robustness(folder: Path) -> dict[int, dict[str, Any]]:

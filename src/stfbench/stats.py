@@ -255,14 +255,29 @@ def bootstrap_counts(
     whose statistic is undefined (NaN, a ratio over a zero mIoU) is left out of the interval and of
     ``P(improvement)`` alike, so that the two speak of the same draws.
     """
+    return bootstrap_many(groups, [(statistic, scale, lower_is_better)], protocol, subset, reps, seed, seeds)[0]
+
+
+def bootstrap_many(
+    groups: Sequence[Sequence[np.ndarray]],
+    statistics: Sequence[tuple[Callable[[list[list[np.ndarray]]], np.ndarray], float, bool]],
+    protocol: str,
+    subset: bool,
+    reps: int,
+    seed: int,
+    seeds: Sequence[int],
+) -> list[Difference]:
+    """:func:`bootstrap_counts` of several ``(statistic, scale, lower_is_better)`` over the same draws
+    (the resampled mIoUs are computed once): each result is the one its own call would give."""
     if any(g[0].shape[1] == 0 for g in groups):  # no scan of this weather
-        return Difference(math.nan, math.nan, math.nan, math.nan, tuple(seeds))
-    point = float(np.mean(statistic([[mean_iou_of_counts(a.sum(1), protocol, subset) for a in g] for g in groups])))
+        return [Difference(math.nan, math.nan, math.nan, math.nan, tuple(seeds)) for _ in statistics]
+    whole = [[mean_iou_of_counts(a.sum(1), protocol, subset) for a in g] for g in groups]
+    points = [float(np.mean(statistic(whole))) for statistic, _, _ in statistics]
     rng = np.random.default_rng(seed)
     s = groups[0][0].shape[0]
     classes = groups[0][0].shape[-1]
     flat = [[np.asarray(a).reshape(-1, 3 * classes).astype(np.float64) for a in g] for g in groups]  # (S*N, 3C)
-    draws = []
+    draws: list[list[np.ndarray]] = [[] for _ in statistics]
     for start in range(0, reps, 100):  # 100 draws at a time
         r = min(100, reps - start)
         picked = rng.integers(0, s, (r, s))  # seeds, with replacement
@@ -279,11 +294,16 @@ def bootstrap_counts(
             sums = [(counts.reshape(r * s, s * n) @ a).reshape(r, s, 3, classes) for a in g]
             mious.append([mean_iou_of_counts(m, protocol, subset) for m in sums])
         with np.errstate(invalid="ignore", divide="ignore"):
-            draws.append(statistic(mious).mean(1))
-    draws = np.concatenate(draws)
-    draws = draws[np.isfinite(draws)]  # a draw whose statistic is undefined counts in neither number
-    if draws.size == 0:
-        return Difference(scale * point, math.nan, math.nan, math.nan, tuple(seeds))
-    low, high = np.percentile(draws, [2.5, 97.5])
-    better = np.mean(draws < 0) if lower_is_better else np.mean(draws > 0)
-    return Difference(scale * point, scale * float(low), scale * float(high), float(better), tuple(seeds))
+            for out, (statistic, _, _) in zip(draws, statistics, strict=True):
+                out.append(statistic(mious).mean(1))
+    results = []
+    for point, out, (_, scale, lower_is_better) in zip(points, draws, statistics, strict=True):
+        values = np.concatenate(out)
+        values = values[np.isfinite(values)]  # a draw whose statistic is undefined counts in neither number
+        if values.size == 0:
+            results.append(Difference(scale * point, math.nan, math.nan, math.nan, tuple(seeds)))
+            continue
+        low, high = np.percentile(values, [2.5, 97.5])
+        better = np.mean(values < 0) if lower_is_better else np.mean(values > 0)
+        results.append(Difference(scale * point, scale * float(low), scale * float(high), float(better), tuple(seeds)))
+    return results
