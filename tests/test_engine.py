@@ -218,6 +218,27 @@ def test_the_retrain_command_a_missing_checkpoint_names_remakes_it_and_touches_n
     assert all(torch.equal(after["backbone"][k], v) for k, v in before["backbone"].items())  # the model, bit for bit
 
 
+def test_reusing_a_record_made_before_its_methods_file_changed_is_said(tmp_path, tiny, monkeypatch, capsys):
+    plugin = tmp_path / "edited.py"
+    plugin.write_text("from stfbench.methods import METHODS, Method\n\n\n@METHODS.register\nclass E(Method):\n"
+                      "    name = 'edited'\n")  # fmt: skip
+    monkeypatch.setenv("STFBENCH_PLUGINS", str(plugin))
+    argv = ["run", "--method", "edited", "--preset", "tiny", "--runs", str(tmp_path / "runs"), "--checkpoints",
+            str(tmp_path / "ck")]  # fmt: skip
+    try:
+        assert main(argv) == 0
+        capsys.readouterr()
+        assert main(argv) == 0  # the same file: reused, nothing to say
+        assert "note:" not in capsys.readouterr().err
+        plugin.write_text(plugin.read_text() + "    # a changed loss would go here\n")
+        assert main(argv) == 0
+        err = capsys.readouterr().err
+    finally:
+        del METHODS["edited"]
+        registry._loaded.discard(str(plugin))
+    assert "was made by another version of method edited's file; pass --force to rerun it" in err
+
+
 def test_a_records_environment_names_each_plugin_by_its_contents(tmp_path, monkeypatch):
     from stfbench.records import plugin_digests
 

@@ -284,9 +284,16 @@ def _dry_run(groups: list[list], jobs: int) -> int:
 
 
 def _report(job, record, err, reused) -> None:
-    """One line per run: reused, wrote or failed (with why)."""
+    """One line per run: reused, wrote or failed (with why); a reused record whose method's file has
+    changed since it was made says so (the key does not hold the code)."""
+    from .methods import source_digest
+
     what = "reused" if reused else ("failed" if err else "wrote")
     print(f"{what} {job.record}" + (f": {err}" if err else ""), file=sys.stderr if err else sys.stdout)
+    made = (record or {}).get("method_source") if reused else None
+    if made is not None and made != source_digest(record["config"]["method"]):
+        print(f"  note: {job.record} was made by another version of method {record['config']['method']}'s file; "
+              "pass --force to rerun it with the current one", file=sys.stderr)  # fmt: skip
 
 
 def _qualitative(args: argparse.Namespace) -> int:

@@ -284,6 +284,21 @@ def variant_name(method: type[Method], params: Any) -> str:
     return method.name + (f"[{','.join(changed)}]" if changed else "")
 
 
+def source_digest(name: str) -> str | None:
+    """A digest of the file that defines method ``name`` (None where it cannot be read). A record keeps
+    it, so that reusing a record made before that file changed is said: the key names the parameters
+    and the data, not the code, so an edited plug-in would otherwise reuse its old records in silence."""
+    import hashlib
+    import inspect
+    from pathlib import Path
+
+    try:
+        path = inspect.getsourcefile(get_method(name))
+        return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16] if path else None
+    except (TypeError, OSError):
+        return None
+
+
 def key_params(params: Any) -> dict[str, Any]:
     """The parameters as a run's key holds them (``config["params"]``, hashed into the record's name):
     every field except those at ``None``. ``None`` is *unset*, the default of an optional parameter

@@ -22,7 +22,7 @@ from ..backbones import get_backbone
 from ..config import as_dict, coerce
 from ..errors import StfbenchError
 from ..formats import remove_stale_temporaries
-from ..methods import METHODS, get_method, key_params, method_params, variant_name
+from ..methods import METHODS, get_method, key_params, method_params, source_digest, variant_name
 from ..records import (
     FORMAT,
     RecordLock,
@@ -207,6 +207,7 @@ def _execute(job: Job, request: Request, world: World, progress) -> dict[str, An
             "eval_s": round(result.seconds, 3),
         },
         "environment": environment(request.device, request.threads),
+        "method_source": source_digest(job.config["method"]),  # not in the key: said when reused (cli)
         "checkpoint": str(job.checkpoint),
     }
     if trained.resumed_at and trained.seconds_before is not None:
