@@ -142,8 +142,7 @@ def plan(
         path = robustness_path(out, name, run["config"])
         existing = None if force else _standing(path)
         if existing is not None:
-            same = existing["run_hash"] == run["config_hash"] and existing["tree"].get("digest") == digest
-            (done if same else conflicts).append(path)
+            (done if _of(existing, run, digest) else conflicts).append(path)
             continue
         older = None if force else _older(path)
         if older is not None and older != (run["config_hash"], digest):
@@ -230,6 +229,11 @@ def read_robustness(path: Path) -> dict[str, Any]:
     if missing:
         raise StfbenchError(f"{path}: a damaged robustness record (missing or malformed: {', '.join(missing)})")
     return record
+
+
+def _of(record: Mapping[str, Any], run: Mapping[str, Any], digest: str) -> bool:
+    """Whether a robustness record is of this run and of the tree with this digest."""
+    return record["run_hash"] == run["config_hash"] and record["tree"].get("digest") == digest
 
 
 def _standing(path: Path) -> dict[str, Any] | None:
@@ -445,8 +449,7 @@ def run_all(
             with RecordLock(job.record):
                 remove_stale_temporaries(job.record)
                 standing = None if job.force else _standing(job.record)
-                if standing is not None and (standing["run_hash"], standing["tree"].get("digest")) == (
-                    job.run["config_hash"], digest):  # fmt: skip
+                if standing is not None and _of(standing, job.run, digest):
                     continue  # another process finished it meanwhile
                 evaluate_run(job, tree, digest, device, progress)
         except LockedError as err:
