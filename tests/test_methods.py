@@ -410,6 +410,35 @@ def test_the_recorded_drop_share_is_what_the_mask_removed(name, drops, monkeypat
     assert logged["drop_share"] > 0 and method.pop_logged() == {}  # cleared for the next step
 
 
+def test_a_chosen_region_that_owns_no_voxel_takes_the_voxels_of_its_points(monkeypatch):
+    """A pooling voxel belongs to one region (its last point's), so with voxels coarser than the regions
+    some regions own none. Chosen, such a region's cues are those of the voxels its points fell in: its
+    state, TD target and losses stay finite (an empty mean would be NaN)."""
+    import torch
+    from stfbench_methods import lga as L
+
+    from stfbench.backbones import build_backbone
+    from stfbench.methods import Step
+
+    real, orphans = L.LGA._regions, []
+
+    def regions(self, scan, cues, ent):
+        index, voxel_region, rest = real(self, scan, cues, ent)
+        orphans.append(sorted(set(np.unique(index)) - set(np.unique(voxel_region))))
+        return index, voxel_region, rest
+
+    monkeypatch.setattr(L.LGA, "_regions", regions)
+    monkeypatch.setattr(L.LGA, "_choose", lambda self, *args: (orphans[-1][0], 0))
+    scans = [identified_scan(np.random.default_rng(3), 3000, 0)]
+    method = build("lga", pool="4", region="1")  # 4 m voxels over 1 m regions
+    backbone = build_backbone("rangeunet", width=256, channels=8)
+    losses = method.training_step(Step(backbone, scans, 0, 10, np.random.default_rng(0), torch.device("cpu"), scans))
+    assert orphans[-1], "no region without a voxel: the case under test did not arise"
+    assert all(bool(torch.isfinite(v)) for v in losses.values())
+    state, _, reward, nxt = method._transitions[0]
+    assert np.isfinite(state).all() and np.isfinite(nxt).all() and np.isfinite(reward)
+
+
 def test_kappa_scales_l_after_as_eq_5_writes_it():
     import torch
     from stfbench_methods.lga import weighted_ce
