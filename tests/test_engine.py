@@ -737,6 +737,23 @@ def test_each_rank_trains_on_its_share_of_the_scans_a_single_process_trains_on()
         assert not np.array_equal(ranks[0][0].points, ranks[1][0].points)  # not rank 0's draws again
 
 
+@pytest.mark.parametrize("name", ["lidarweather", "lga"])
+def test_a_rank_of_a_data_parallel_run_explores_on_the_single_processs_schedule(tiny, name):
+    """Each of two ranks sees half of every batch, so its DQN takes half the samples a step: its epsilon
+    must still fall as the single process's does, step for step (not twice as slowly)."""
+    config = {"seed": 0, "method": name, "params": {}, "backbone": "rangeunet",
+              "backbone_params": {"width": 256, "channels": 4}}  # fmt: skip
+    preset = replace(tiny, batch_size=4)
+    (_, alone), (_, rank) = (build(config, preset, 8, torch.device("cpu"), ranks) for ranks in (1, 2))
+    rng = np.random.default_rng(0)
+    for _ in range(preset.total_iterations(8)):
+        for dqn, scans in ((alone.dqn, 4), (rank.dqn, 2)):
+            for _ in range(scans):
+                dqn.explore(5, rng)
+        assert rank.dqn.epsilon() == pytest.approx(alone.dqn.epsilon())
+    assert alone.dqn.epsilon() < alone.dqn.config.eps_start - 0.1  # it did decay
+
+
 def test_data_parallel_training_with_two_processes(tmp_path, cache):
     """Two ranks train on the scans one process does: perturbation logs each scan's drop in its
     augmentation, and rank 0's record holds the single process's drops, step by step."""

@@ -50,7 +50,7 @@ class MethodContext:
     """What a method may know when it is built: the schedule and the backbone's shape."""
 
     iterations: int
-    batch_size: int
+    batch_size: int  # scans one ``training_step`` of this process sees: the preset's batch / the ranks
     feature_dim: int
     num_classes: int = NUM_CLASSES
     seed: int = 0  # for the method's own initialisation (a DQN's weights): derived from the run's seed

@@ -67,8 +67,13 @@ def configure_torch(threads: int, device: str) -> None:
     torch.use_deterministic_algorithms(True, warn_only=device.startswith("cuda"))
 
 
-def build(config: dict[str, Any], preset: Preset, n_source: int, device: torch.device) -> tuple[Backbone, Method]:
-    """The backbone and the method of a run, initialised from the run's seed streams."""
+def build(
+    config: dict[str, Any], preset: Preset, n_source: int, device: torch.device, ranks: int = 1
+) -> tuple[Backbone, Method]:
+    """The backbone and the method of a run, initialised from the run's seed streams. The method is told
+    the scans its process sees per step (``MethodContext.batch_size``: the preset's batch shared among
+    ``ranks`` data-parallel processes), so that a schedule it sizes in samples (the DQNs' exploration)
+    spans the same share of the run on every rank as in a single process."""
     streams = Streams(config["seed"])
     cls = get_method(config["method"])
     params = method_params(config["method"], config["params"])
@@ -76,7 +81,8 @@ def build(config: dict[str, Any], preset: Preset, n_source: int, device: torch.d
     backbone = build_backbone(config["backbone"], **config["backbone_params"]).to(device)
     total = preset.total_iterations(n_source)
     torch.manual_seed(streams.torch_seed("method-init"))
-    context = MethodContext(total, preset.batch_size, backbone.feature_dim, seed=streams.torch_seed("method-own"))
+    own = streams.torch_seed("method-own")
+    context = MethodContext(total, preset.batch_size // ranks, backbone.feature_dim, seed=own)
     method = cls(params, context)
     modules = method.modules()
     if modules is not None:
@@ -192,7 +198,7 @@ def train(
     total = preset.total_iterations(len(source))
     if preset.batch_size % world.size:
         raise StfbenchError(f"batch size {preset.batch_size} is not divisible by {world.size} processes")
-    backbone, method = build(config, preset, len(source), device)
+    backbone, method = build(config, preset, len(source), device, world.size)
     modules = method.modules()
     params = list(backbone.parameters()) + (list(modules.parameters()) if modules is not None else [])
     optimizer = make_optimizer(preset, params)
