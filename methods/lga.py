@@ -183,6 +183,7 @@ class LGA(Method):
 
     def __init__(self, params, context):
         super().__init__(params, context)
+        self.drops_points = params.drop  # drop=false: no region drop, so no drop share to log
         self.adapter = Adapter(params.cue_dim) if params.drop else None
         state_dim = params.cue_dim + 3 + 2 + 1 + 2
         decay = max(1.0, params.eps_decay * context.iterations * context.batch_size * params.drops)

@@ -239,6 +239,40 @@ def test_reusing_a_record_made_before_its_methods_file_changed_is_said(tmp_path,
     assert "was made by another version of method edited's file; pass --force to rerun it" in err
 
 
+def _readme_plugin() -> str:
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    section = readme.split("### A method in one file", 1)[1]
+    return section.split("```python\n", 1)[1].split("```", 1)[0]
+
+
+def test_the_readmes_plugin_runs_as_written_and_a_drop_it_does_not_log_stops_the_run(tmp_path, tiny, monkeypatch):
+    """The README's one-file method, copied as it stands, trains and records the share it drops; the same
+    file without its ``self.log`` line is stopped at its first step with a message naming it."""
+    code = _readme_plugin()
+    assert "drops_points = True" in code and 'self.log("drop_share"' in code
+    runs = []
+    for name, text in (("as_written", code), ("unlogged", code.replace('self.log("drop_share"', "(None"))):
+        plugin = tmp_path / f"{name}.py"
+        plugin.write_text(text.replace('"my_method"', f'"{name}"'))
+        monkeypatch.setenv("STFBENCH_PLUGINS", str(plugin))
+        try:
+            runs.append(run(request(tmp_path, preset="tiny", methods=[name], sets={"weight": "0.3"})))
+        finally:
+            if name in METHODS:
+                del METHODS[name]
+            registry._loaded.discard(str(plugin))
+    _, record = only(runs[0])
+    share = record["training"]["stats"]["drop_share"]
+    assert share["steps"] == TINY.iterations and 0.05 < share["mean"] < 0.15  # it drops about 10 %
+    ((_, _, err),) = runs[1]
+    assert "method unlogged says it drops points (drops_points) but logged no drop_share at step 0" in str(err)
+
+
+def test_a_drop_turned_off_by_a_parameter_trains_and_claims_no_share(tmp_path, tiny):
+    _, record = only(run(request(tmp_path, preset="tiny", methods=["lga"], sets={"drop": "false"})))
+    assert "drop_share" not in record["training"]["stats"]  # Table III's Drop ✗ rows: nothing dropped
+
+
 def test_a_records_environment_names_each_plugin_by_its_contents(tmp_path, monkeypatch):
     from stfbench.records import plugin_digests
 

@@ -358,7 +358,8 @@ def test_adapter_computes_equations_1_to_3():
 def test_lga_without_drop_only_reweights_and_with_drop_trains_the_adapter(trained):
     record, err = trained["lga"]
     assert err is None and "adapter" in record["training"]["curve"][-1]
-    assert build("lga", drop="false").modules() is None and build("lga", drop="false").dqn is None
+    without = build("lga", drop="false")
+    assert without.modules() is None and without.dqn is None and not without.drops_points  # nothing to log
     method = build("lga")
     assert sum(p.numel() for p in method.modules().parameters()) > 0 and method.dqn is not None
 

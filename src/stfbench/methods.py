@@ -214,7 +214,10 @@ class Method:
     summary: ClassVar[str] = ""
     label: ClassVar[str] = ""  # its row's label in Tables I and IV (default: the name)
     paper_row: ClassVar[str | None] = None  # the published row of the paper's tables it corresponds to
-    drops_points: ClassVar[bool] = False  # it removes points from training scans and logs "drop_share"
+    # it removes points from training scans and logs "drop_share" every step, 0.0 where it dropped nothing
+    # (the engine stops a run whose step logged none, rather than record a share it did not measure); an
+    # instance whose parameters turn its drop off says so (lga with drop=false)
+    drops_points: bool = False
 
     def __init__(self, params: Any, context: MethodContext) -> None:
         self.params = params

@@ -1,7 +1,8 @@
 """One training step per method on the same batch (two 120k-point KITTI-like scans, one thread), and
 the deployed model's inference time, which must not depend on the method.
 
-The step is measured on two backbones: the study's ``rangeunet`` (64 x 512, the ``ci`` preset's), and
+The step is measured on two backbones: the study's ``rangeunet`` (64 x 512, with the ``cpu`` preset's
+recipe: 16 base channels, weighted cross-entropy + Lovász, bf16), and
 the papers' MinkUNet (0.05 m voxels, half width, on 20k-point subsamples of the same scans, as in the
 backbone benchmark: a full-scan MinkUNet step takes 20-40 s on one core and varied by a third between
 rounds), where lga's adapter was claimed to be light. Epsilon is set to 0 for both DQN methods, so
@@ -113,9 +114,10 @@ def test_lga_step_against_lidarweather_interleaved(benchmark, target, batch, bac
     """#5's step target, measured in pairs: every round times one lidarweather step and then one lga
     step, so a drift of this machine's speed (10-40 % between benchmarks here) falls on both; the ratio
     is of the two medians. The benchmark's own time is the pair's."""
-    target(None, f"one greedy lga step at most 1.15 x one greedy lidarweather (learned) step, {backbone_name}, "
-           "interleaved pairs", ratio=1.15)  # fmt: skip
-    steps = {name: _step(name, batch, backbone_name)[0] for name in ("lidarweather", "lga")}
+    preset = "cpu" if backbone_name == "rangeunet" else "ci"  # the study's recipe; MinkUNet as BACKBONES
+    target(None, f"one greedy lga step at most 1.15 x one greedy lidarweather (learned) step, {backbone_name} "
+           f"({preset} preset), interleaved pairs", ratio=1.15)  # fmt: skip
+    steps = {name: _step(name, batch, backbone_name, preset=preset)[0] for name in ("lidarweather", "lga")}
     _interleaved(benchmark, steps, rounds=2 * ROUNDS[backbone_name] if backbone_name == "rangeunet" else 3)
 
 
@@ -173,13 +175,13 @@ def test_lga_step_parts_interleaved(benchmark, target, batch, monkeypatch, part)
     import stfbench_methods.lga as lga_module
 
     params, cache_geometry, memoise_choice = PARTS[part]
-    target(None, f"lga step against lidarweather, rangeunet, same augmentation every step: {part}")
+    target(None, f"lga step against lidarweather, rangeunet (cpu preset), same augmentation every step: {part}")
     if cache_geometry:
         monkeypatch.setattr(lga_module, "geometry", _cached_geometry(lga_module))
     if memoise_choice:
         monkeypatch.setattr(lga_module.LGA, "_choose", _memoised_choice(lga_module.LGA))
-    steps = {"lidarweather": _step("lidarweather", batch, same_augmentation=True)[0],
-             "lga": _step("lga", batch, params=params, same_augmentation=True)[0]}  # fmt: skip
+    steps = {"lidarweather": _step("lidarweather", batch, same_augmentation=True, preset="cpu")[0],
+             "lga": _step("lga", batch, params=params, same_augmentation=True, preset="cpu")[0]}  # fmt: skip
     _interleaved(benchmark, steps, rounds=8)
 
 

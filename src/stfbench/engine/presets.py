@@ -3,11 +3,11 @@
 The ``ci`` and ``quick`` presets are sized for a 2-core machine (times are for a ``source_only`` run
 with one thread while a second run shares the machine, excluding the one-off synthetic data
 generation). ``cpu`` is the study behind the committed tables, its recipe chosen by measurement
-(issue #12, ``results/recipe.md``): rangeunet 64 x 512 at base width 16, 1000 iterations of batch 2,
+(issue #12, ``results/recipe.md``): rangeunet 64 x 512 with 16 base channels, 1000 iterations of batch 2,
 SGD 0.05 with warm-up and cosine, the cross-entropy weighted by ``(n_c + 1)^-1/2`` of each batch plus a
 Lovász-softmax term (as SalsaNext and CENet train), bfloat16 autocast, and RangeNet++'s KNN
 post-processing when scoring. On seeds 0 and 1 it reached 43.5 % and 40.0 % in-domain mIoU with every
-class above 0 IoU (18 and 19 classes above 1 %), in 740 s of training with another run on the machine;
+class above 0 IoU (19 and 18 classes above 1 %), in 740 s of training with another run on the machine;
 plain cross-entropy at width 8 (the old ``cpu``) learned 10 classes. ``paper`` is the papers' recipe
 for GPUs on the real datasets: MinkUNet, 15 epochs, SGD lr 0.24, momentum 0.9, Nesterov, weight decay
 1e-4, linear warm-up then cosine (LiDARWeather's released config, ``shared/reference/methods.md`` 2.3).

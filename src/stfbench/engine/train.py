@@ -259,7 +259,12 @@ def train(
             world.average_gradients(params)
             optimizer.step()
             method.after_step(step, losses)
-            for k, v in method.pop_logged().items():
+            logged = method.pop_logged()
+            if method.drops_points and "drop_share" not in logged:
+                raise StfbenchError(f"method {method.name} says it drops points (drops_points) but logged no "
+                                    f"drop_share at step {it}: call self.log('drop_share', share) every step, "
+                                    "0.0 where nothing was dropped")  # fmt: skip
+            for k, v in logged.items():
                 stats.setdefault(k, []).append(v)
             for k, v in losses.items():
                 sums[k] = sums.get(k, 0.0) + float(v.detach())
