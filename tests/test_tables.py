@@ -179,6 +179,17 @@ def test_the_compare_table_keeps_published_rows_in_their_own_labelled_block(tmp_
     assert "PolarMix: the per-class IoUs average 30.07, the paper states 26.6" in published
 
 
+def test_a_table_without_the_papers_file_says_so_instead_of_dropping_its_rows_silently(tmp_path, monkeypatch):
+    import importlib
+
+    module = importlib.import_module("stfbench.tables.build")  # the module, not the function it exports
+    monkeypatch.setattr(module, "PAPER_DIR", tmp_path / "nowhere")  # a pip install: no clone's results/
+    (table,) = build("compare", _study_runs(tmp_path), reps=50)
+    text = render([table], "markdown")
+    assert table.paper is None and "Reported by the paper" not in text
+    assert f"The paper's rows are not shown: {tmp_path / 'nowhere' / 'table1'}.json was not found" in text
+
+
 def _referenced_runs(tmp_path, target_gain=None, source_gain=None) -> Path:
     """Records of every compare row with in-domain and clear-target scans, and the Oracle's. Each method in
     ``target_gain`` (``source_gain``) gains that many correct points per class on every target

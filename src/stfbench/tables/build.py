@@ -297,8 +297,12 @@ def build(
         pairs = pairwise(study.ordering)  # adjacent rows of the paper's ranking
         ordering = [(hi, lo, paired_difference(by_label[hi], by_label[lo], ALL, protocol, reps))
                     for hi, lo in pairs if hi in by_label and lo in by_label]  # fmt: skip
+        paper = _paper(study)
+        if study.paper is not None and paper is None:  # an install without the clone's results/ folder
+            notes.append(f"The paper's rows are not shown: {PAPER_DIR / study.paper}.json was not found (a clone "
+                         "of stfbench has it).")  # fmt: skip
         tables.append(Table(study.name, study.title, study.columns, headers, lines, study, study_preset, protocol,
-                            paper=_paper(study), missing=missing, notes=notes, ordering=ordering,
+                            paper=paper, missing=missing, notes=notes, ordering=ordering,
                             references=references, resilience=_resilience(runs, base, protocol, reps)))  # fmt: skip
     return tables
 
