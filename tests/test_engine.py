@@ -137,10 +137,17 @@ def test_the_engine_rotates_scales_and_flips_every_training_scan_alike_for_every
     from stfbench.engine.data import open_source, parse_spec
 
     POINTS.clear()
-    results = run(request(tmp_path, methods=["recorder", "twin_recorder"], preset="tiny", seeds=[0]))
+    methods = ["recorder", "twin_recorder", "other_recorder"]
+    results = run(request(tmp_path, methods=methods, preset="tiny", seeds=[0]))
     mine = [p for name, _, p in POINTS if name == "recorder"]
     theirs = [p for name, _, p in POINTS if name == "twin_recorder"]
     assert len(mine) == 12 and all(np.array_equal(a, b) for a, b in zip(mine, theirs, strict=True))  # one draw
+    # a method that draws its own randomness differently (and swaps some scans) gets the same base draws
+    # at every (step, position) where it kept the scan: the transform does not hang on the method's draws
+    ours = [(i, p) for name, i, p in POINTS if name == "recorder"]
+    other = [(i, p) for name, i, p in POINTS if name == "other_recorder"]
+    kept = [np.array_equal(a, b) for (i, a), (j, b) in zip(ours, other, strict=True) if i == j]
+    assert all(kept) and 0 < len(kept) < len(ours)  # some scans kept (all alike), some swapped
     source = open_source(parse_spec("synthetic-kitti", "source"), tiny).train
     by_id = {s.scan_id: s for s in (source[i] for i in range(len(source)))}
     determinants = []

@@ -277,7 +277,9 @@ def test_lidarweather_learned_resumes_exactly(tmp_path, trained):
         if label.startswith("train") and done == 10:
             signal.raise_signal(signal.SIGINT)
 
-    with pytest.raises(Exception, match="interrupted after step 10"):
+    from stfbench.engine.stop import Interrupted
+
+    with pytest.raises(Interrupted, match="interrupted after step 10"):
         run(req, progress=progress)
     ((_, record, err),) = run(req)
     assert err is None and record["training"]["resumed_at"] == 10
@@ -496,6 +498,12 @@ def test_batch_class_weights_are_the_batchs_and_another_word_is_refused():
     logits, labels = torch.randn(200, 19, generator=g), torch.randint(0, 19, (200,), generator=g)
     out = Output(logits, None, torch.ones(200, dtype=torch.bool), torch.tensor([0, 200]))
     assert float(cross_entropy(out, labels, "batch")) == float(cross_entropy(out, labels, class_weights(labels)))
+    # the weights themselves, from counts by hand: 3 points of class 0, 8 of class 1, 2 ignored
+    counted = torch.tensor([0] * 3 + [1] * 8 + [IGNORE] * 2)
+    raw = np.array([(3 + 1) ** -0.5, (8 + 1) ** -0.5])  # (n_c + 1)^-1/2
+    w = class_weights(counted).numpy()
+    assert w[:2] == pytest.approx(raw / raw.mean())  # mean 1 over the classes present
+    assert w[2:] == pytest.approx(np.full(17, 1.0 / raw.mean()))  # an absent class: (0 + 1)^-1/2, same scale
     with pytest.raises(StfbenchError, match="weight='bacth': expected a tensor of class weights, 'batch' or None"):
         cross_entropy(out, labels, "bacth")
     # both weights, torch's convention: sum_i w_i CE_i / sum_i w_i, w_i = class weight x point weight
@@ -683,9 +691,19 @@ def test_dguil_perturbs_the_student_and_the_teacher_only_inside_its_step():
     assert float(losses["ui"].detach()) > 0
     assert backbone.perturb_encoder is None and method.teacher.perturb_encoder is None  # deployed: untouched
     before = [t.clone() for t in method.teacher.parameters()]
+    with torch.no_grad():  # the student moves (as an optimizer step would), so the EMA has something to follow
+        for p in backbone.parameters():
+            p.add_(1.0)
+        for b in backbone.buffers():
+            if b.is_floating_point():
+                b.add_(2.0)
     method.after_step(step, losses)
-    # the student did not move (no optimizer step here): the EMA keeps the teacher where it was
-    assert all(torch.allclose(a, b, atol=1e-6) for a, b in zip(before, method.teacher.parameters(), strict=True))
+    m = method.params.momentum
+    assert 0 < m < 1
+    for old, t, s in zip(before, method.teacher.parameters(), backbone.parameters(), strict=True):
+        assert torch.allclose(t, m * old + (1 - m) * s, atol=1e-6)  # teacher = m teacher + (1 - m) student
+    teacher_buffers = dict(method.teacher.named_buffers())
+    assert all(torch.equal(teacher_buffers[n], b) for n, b in backbone.named_buffers())  # buffers: copied
 
 
 def test_unimix_mixes_alternate_pitch_bands_and_pastes_the_bridge_scans_things():

@@ -106,6 +106,18 @@ def test_the_intervals_resample_seeds_and_scans_and_say_which_way_is_better():
         rb.paired_differences({k: _varied(k, {"fog": 3}) for k in (0, 1)}, base)
 
 
+def test_a_robustness_gain_on_one_seed_and_a_loss_on_another_is_not_significant():
+    """Within a seed every scan agrees; only drawing the seeds again shows that seed 0 is better than the
+    baseline and seed 1 worse, so the interval must span both seeds' own differences."""
+    base = {k: _record(0.9, {"fog": [0.7] * 3}) for k in (0, 1)}
+    model = {0: _record(0.9, {"fog": [0.8] * 3}), 1: _record(0.9, {"fog": [0.6] * 3})}
+    ce, rr = rb.paired_differences(model, base)
+    per_seed = [100 * rb.mce(model[k], base[k]) - 100 for k in (0, 1)]
+    assert per_seed[0] < 0 < per_seed[1]
+    assert ce.low == pytest.approx(min(per_seed)) and ce.high == pytest.approx(max(per_seed))
+    assert ce.low < 0 < ce.high and rr.low < 0 < rr.high and 0 < ce.p_improvement < 1
+
+
 @pytest.fixture(scope="module")
 def study(tmp_path_factory):
     """Three methods, two seeds, trained once on the tiny preset; their robustness on the default tree."""

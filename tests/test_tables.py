@@ -112,6 +112,18 @@ def test_a_method_better_on_every_scan_is_marked_and_a_noisy_one_is_not():
     assert flat.low < 0 < flat.high and not flat.significant and 0 < flat.p_improvement < 1
 
 
+def test_a_gain_on_one_seed_and_a_loss_on_another_is_not_significant_the_seeds_are_resampled():
+    """Every scan agrees within a seed, so only drawing the seeds again shows that the two seeds disagree:
+    a bootstrap over scans alone would give a zero-width interval and call -X/+X a difference."""
+    base = [record("source_only", s, [cm(30, 10)] * 6) for s in range(2)]
+    method = [record("lga", s, [cm(40 if s == 0 else 21, 10)] * 6) for s in range(2)]
+    d = paired_difference(runs_of("lga", method), runs_of("base", base), reps=500)
+    gains = [100 * float(mean_iou(cm(v, 10).matrix) - mean_iou(cm(30, 10).matrix)) for v in (40, 21)]
+    assert gains[0] > 0 > gains[1] and d.mean == pytest.approx(np.mean(gains))
+    assert d.low == pytest.approx(min(gains)) and d.high == pytest.approx(max(gains))  # the two seeds' own
+    assert not d.significant and 0 < d.p_improvement < 1
+
+
 def test_the_difference_is_recomputed_from_summed_matrices_never_a_mean_of_per_scan_mious():
     scans_a, scans_b = [cm(90, 10), cm(1, 9)], [cm(50, 50), cm(50, 50)]
     a, b = runs_of("a", [record("lga", 0, scans_a)]), runs_of("b", [record("source_only", 0, scans_b)])
