@@ -234,6 +234,18 @@ def test_reference_rows_stand_apart_from_the_methods_and_are_never_a_baseline(tm
     assert [r["label"] for r in json.loads(render([table], "json"))["tables"][0]["reference"]] == labels
 
 
+def test_the_classes_the_baseline_learned_in_domain_are_counted_seed_by_seed(tmp_path):
+    """Issue #12's floor (every class above 0 IoU in-domain, 16 or more above 1 %) is read per seed, under
+    the table: seed 1 never predicts class 9 right, seed 2 gets 1 of its 301 points (0.33 % IoU)."""
+    runs = tmp_path / "runs"
+    in_domain = {0: [cm(40, 10)], 1: [cm(40, 10, (0, 8))], 2: [cm(40, 10, (0, 8)) + cm(1, 300, (9,))]}
+    for s, scans in in_domain.items():
+        write(runs, record("source_only", s, [cm(20, 10)] * 2, in_domain=scans))
+    (table,) = build("compare", runs, reps=20)
+    note = "Classes Source-only learned in-domain (of 19; seeds 0, 1, 2): above 0 IoU 3, 2, 3; above 1 % 3, 2, 2."
+    assert note in table.notes and note in render([table], "markdown")
+
+
 def test_resilience_tells_learning_the_source_faster_from_resisting_the_weather(tmp_path):
     runs = _referenced_runs(tmp_path, target_gain={"lga": 6, "dropout": 6}, source_gain={"dropout": 60})
     (table,) = build("compare", runs, reps=300)
