@@ -283,17 +283,34 @@ def _dry_run(groups: list[list], jobs: int) -> int:
     return 1 if failing else 0
 
 
+_NOTED: set[tuple[str, str]] = set()  # (method, digest of the file that made the record): said once
+
+
 def _report(job, record, err, reused) -> None:
-    """One line per run: reused, wrote or failed (with why); a reused record whose method's file has
-    changed since it was made says so (the key does not hold the code)."""
-    from .methods import source_digest
+    """One line per run: reused, wrote or failed (with why). The first reused record of a method made by
+    another version of its file says so, with the ``git diff`` that shows what changed since (the key
+    does not hold the code); the method's other records of that version are not said again."""
+    from pathlib import Path
+
+    from .methods import source_file
 
     what = "reused" if reused else ("failed" if err else "wrote")
     print(f"{what} {job.record}" + (f": {err}" if err else ""), file=sys.stderr if err else sys.stdout)
     made = (record or {}).get("method_source") if reused else None
-    if made is not None and made != source_digest(record["config"]["method"]):
-        print(f"  note: {job.record} was made by another version of method {record['config']['method']}'s file; "
-              "pass --force to rerun it with the current one", file=sys.stderr)  # fmt: skip
+    method = (record or {}).get("config", {}).get("method")
+    if made is None or (method, made) in _NOTED:
+        return
+    path, digest = source_file(method)
+    if made == digest:
+        return
+    _NOTED.add((method, made))
+    commit = ((record.get("environment") or {}).get("git_commit") or "").removesuffix("+dirty")
+    clone = Path(__file__).resolve().parents[2]  # a file of this clone has a history to diff against
+    tracked = path is not None and (clone / ".git").exists() and Path(path).resolve().is_relative_to(clone)
+    where = f" (`git diff {commit[:12]} -- {os.path.relpath(path)}` shows what changed)" if commit and tracked else ""
+    print(f"  note: {job.record} was made by another version of method {method}'s file; pass --force to rerun "
+          f"it with the current one{where}; said once for all of {method}'s records of that version",
+          file=sys.stderr)  # fmt: skip
 
 
 def _qualitative(args: argparse.Namespace) -> int:

@@ -291,15 +291,20 @@ def source_digest(name: str) -> str | None:
     """A digest of the file that defines method ``name`` (None where it cannot be read). A record keeps
     it, so that reusing a record made before that file changed is said: the key names the parameters
     and the data, not the code, so an edited plug-in would otherwise reuse its old records in silence."""
+    return source_file(name)[1]
+
+
+def source_file(name: str) -> tuple[str | None, str | None]:
+    """The file that defines method ``name`` and its :func:`source_digest` (None where it cannot be read)."""
     import hashlib
     import inspect
     from pathlib import Path
 
     try:
         path = inspect.getsourcefile(get_method(name))
-        return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16] if path else None
+        return (path, hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16]) if path else (None, None)
     except (TypeError, OSError):
-        return None
+        return None, None
 
 
 def key_params(params: Any) -> dict[str, Any]:
