@@ -226,6 +226,20 @@ def test_the_retrain_command_a_missing_checkpoint_names_remakes_it_and_touches_n
 
 
 def test_reusing_a_record_made_before_its_methods_file_changed_is_said(tmp_path, tiny, monkeypatch, capsys):
+    # a method of the clone's methods/: the note names the diff that shows what changed
+    sets = ["run", "--method", "source_only", "--preset", "tiny", "--runs", str(tmp_path / "runs"), "--checkpoints",
+            str(tmp_path / "ck")]  # fmt: skip
+    assert main(sets) == 0
+    (path,) = (tmp_path / "runs").rglob("source_only/seed0.json")
+    record = json.loads(path.read_text())
+    record["method_source"] = "0" * 16  # as if made by another version of methods/source_only.py
+    path.write_text(json.dumps(record))
+    capsys.readouterr()
+    assert main(sets) == 0
+    commit = record["environment"]["git_commit"].removesuffix("+dirty")[:12]
+    err = capsys.readouterr().err
+    assert f"`git diff {commit} -- " in err and "methods/source_only.py` shows what changed" in err
+    # a plug-in outside the clone: no history to diff against; two records of one version, one note
     plugin = tmp_path / "edited.py"
     plugin.write_text("from stfbench.methods import METHODS, Method\n\n\n@METHODS.register\nclass E(Method):\n"
                       "    name = 'edited'\n")  # fmt: skip
@@ -245,20 +259,7 @@ def test_reusing_a_record_made_before_its_methods_file_changed_is_said(tmp_path,
         registry._loaded.discard(str(plugin))
     assert "was made by another version of method edited's file; pass --force to rerun it" in err
     assert err.count("note:") == 1 and "said once for all of edited's records of that version" in err  # 2 records
-    assert "git diff" not in err  # a plug-in outside the clone has no history here
-    # a method of the clone's methods/: the note names the diff that shows what changed
-    sets = ["run", "--method", "source_only", "--preset", "tiny", "--runs", str(tmp_path / "runs"), "--checkpoints",
-            str(tmp_path / "ck")]  # fmt: skip
-    assert main(sets) == 0
-    (path,) = (tmp_path / "runs").rglob("source_only/seed0.json")
-    record = json.loads(path.read_text())
-    record["method_source"] = "0" * 16  # as if made by another version of methods/source_only.py
-    path.write_text(json.dumps(record))
-    capsys.readouterr()
-    assert main(sets) == 0
-    commit = record["environment"]["git_commit"].removesuffix("+dirty")[:12]
-    err = capsys.readouterr().err
-    assert f"`git diff {commit} -- " in err and "methods/source_only.py` shows what changed" in err
+    assert "git diff" not in err
 
 
 def _readme_plugin() -> str:
