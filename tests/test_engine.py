@@ -236,9 +236,25 @@ def test_reusing_a_record_made_before_its_methods_file_changed_is_said(tmp_path,
     path.write_text(json.dumps(record))
     capsys.readouterr()
     assert main(sets) == 0
-    commit = record["environment"]["git_commit"].removesuffix("+dirty")[:12]
-    err = capsys.readouterr().err
-    assert f"`git diff {commit} -- " in err and "methods/source_only.py` shows what changed" in err
+    commit, err = record["environment"]["git_commit"], capsys.readouterr().err
+    if commit is None:  # not a git clone (an unpacked archive): nothing to diff against
+        assert "note:" in err and "git" not in err
+    elif commit.endswith("+dirty"):  # made from uncommitted code: no diff shows it
+        assert f"(made from uncommitted changes to {commit[:12]}: no diff shows the code that made it)" in err
+    else:
+        assert f" diff {commit[:12]} -- methods/source_only.py` shows what changed" in err and "`git -C " in err
+    from stfbench.cli import _diff_hint
+    from stfbench.methods import source_file
+
+    here = Path(__file__).resolve().parents[1]
+    head = subprocess.run(["git", "-C", str(here), "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
+    if head:  # in a clone: each case of the hint
+        file = source_file("source_only")[0]
+        assert f"`git -C {here} diff {head[:12]} -- methods/source_only.py` shows" in _diff_hint(
+            {"environment": {"git_commit": head}}, file)  # fmt: skip
+        assert _diff_hint({"environment": {"git_commit": "0" * 40}}, file) == ""  # a commit this clone lacks
+        assert "uncommitted" in _diff_hint({"environment": {"git_commit": head + "+dirty"}}, file)
+        assert _diff_hint({"environment": {"git_commit": head}}, str(tmp_path / "x.py")) == ""  # outside the clone
     # a plug-in outside the clone: no history to diff against; two records of one version, one note
     plugin = tmp_path / "edited.py"
     plugin.write_text("from stfbench.methods import METHODS, Method\n\n\n@METHODS.register\nclass E(Method):\n"

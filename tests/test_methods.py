@@ -431,12 +431,16 @@ def test_a_chosen_region_that_owns_no_voxel_takes_the_voxels_of_its_points(monke
         return index, voxel_region, rest
 
     monkeypatch.setattr(L.LGA, "_regions", regions)
-    monkeypatch.setattr(L.LGA, "_choose", lambda self, *args: (orphans[-1][0], 0))
+
+    def choose(self, *args):
+        assert orphans[-1], "no region without a voxel: the case under test did not arise"
+        return orphans[-1][0], 0
+
+    monkeypatch.setattr(L.LGA, "_choose", choose)
     scans = [identified_scan(np.random.default_rng(3), 3000, 0)]
     method = build("lga", pool="4", region="1")  # 4 m voxels over 1 m regions
     backbone = build_backbone("rangeunet", width=256, channels=8)
     losses = method.training_step(Step(backbone, scans, 0, 10, np.random.default_rng(0), torch.device("cpu"), scans))
-    assert orphans[-1], "no region without a voxel: the case under test did not arise"
     assert all(bool(torch.isfinite(v)) for v in losses.values())
     state, _, reward, nxt = method._transitions[0]
     assert np.isfinite(state).all() and np.isfinite(nxt).all() and np.isfinite(reward)

@@ -290,8 +290,6 @@ def _report(job, record, err, reused) -> None:
     """One line per run: reused, wrote or failed (with why). The first reused record of a method made by
     another version of its file says so, with the ``git diff`` that shows what changed since (the key
     does not hold the code); the method's other records of that version are not said again."""
-    from pathlib import Path
-
     from .methods import source_file
 
     what = "reused" if reused else ("failed" if err else "wrote")
@@ -304,13 +302,26 @@ def _report(job, record, err, reused) -> None:
     if made == digest:
         return
     _NOTED.add((method, made))
-    commit = ((record.get("environment") or {}).get("git_commit") or "").removesuffix("+dirty")
-    clone = Path(__file__).resolve().parents[2]  # a file of this clone has a history to diff against
-    tracked = path is not None and (clone / ".git").exists() and Path(path).resolve().is_relative_to(clone)
-    where = f" (`git diff {commit[:12]} -- {os.path.relpath(path)}` shows what changed)" if commit and tracked else ""
     print(f"  note: {job.record} was made by another version of method {method}'s file; pass --force to rerun "
-          f"it with the current one{where}; said once for all of {method}'s records of that version",
-          file=sys.stderr)  # fmt: skip
+          f"it with the current one{_diff_hint(record, path)}; said once for all of {method}'s records of that "
+          "version", file=sys.stderr)  # fmt: skip
+
+
+def _diff_hint(record: dict, path: str | None) -> str:
+    """`` (`git -C CLONE diff COMMIT -- FILE` shows what changed)`` where the record names a clean commit
+    that this clone has and the method's file is tracked in it; what can be said otherwise."""
+    import subprocess
+    from pathlib import Path
+
+    commit = (record.get("environment") or {}).get("git_commit") or ""
+    if commit.endswith("+dirty"):
+        return f" (made from uncommitted changes to {commit[:12]}: no diff shows the code that made it)"
+    clone = Path(__file__).resolve().parents[2]
+    if not commit or path is None or not (clone / ".git").exists() or not Path(path).resolve().is_relative_to(clone):
+        return ""
+    rel = Path(path).resolve().relative_to(clone).as_posix()
+    known = subprocess.run(["git", "-C", str(clone), "cat-file", "-e", f"{commit}:{rel}"], capture_output=True)
+    return f" (`git -C {clone} diff {commit[:12]} -- {rel}` shows what changed)" if known.returncode == 0 else ""
 
 
 def _qualitative(args: argparse.Namespace) -> int:
@@ -732,6 +743,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    _NOTED.clear()  # each command says its own notes
     try:
         return args.func(args)
     except Interrupted as err:

@@ -79,9 +79,9 @@ ROUNDS = {"rangeunet": 5, "minkunet": 3}
 
 @pytest.mark.parametrize("backbone_name", list(BACKBONES))
 def test_training_step_source_only(benchmark, batch, backbone_name):
-    """The backbone's own step (two scans, one branch): what lidarweather and lga add to it is in the
-    interleaved benchmark's medians."""
-    one, _ = _step("source_only", batch, backbone_name)
+    """The backbone's own step (two scans, one branch; rangeunet on the cpu recipe, as the interleaved
+    benchmarks): what lidarweather and lga add to it is in their medians."""
+    one, _ = _step("source_only", batch, backbone_name, preset="cpu" if backbone_name == "rangeunet" else "ci")
     one()
     benchmark.pedantic(one, rounds=ROUNDS[backbone_name], iterations=1)
 

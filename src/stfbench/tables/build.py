@@ -293,7 +293,7 @@ def build(
                       for part, label in REFERENCE_PARTS if base is not None and base.has(ALL, part)]  # fmt: skip
         references += [_class_line(r.label, r, study, protocol) for r in refs]
         if base is not None and base.has(ALL, "in_domain") and len(study.columns) == len(CLASS_NAMES):
-            notes.append(learned_classes(base, protocol))
+            notes.append(learned_classes(base))
         headers = tuple(_SHORT[c] for c in study.columns)
         by_label = {r.label: r for r in runs}
         pairs = pairwise(study.ordering)  # adjacent rows of the paper's ranking
@@ -309,11 +309,12 @@ def build(
     return tables
 
 
-def learned_classes(base: Runs, protocol: str) -> str:
+def learned_classes(base: Runs) -> str:
     """How many of the 19 classes the baseline learned in-domain, seed by seed: issue #12's floor for the
     study's recipe is every class above 0 IoU and 16 or more above 1 % (the reference row's means alone
-    could hide a seed that missed a class)."""
-    iou = base.class_iou(ALL, protocol, "in_domain")
+    could hide a seed that missed a class). Counted under the ``semantickitti`` protocol whatever the
+    table's, where a class absent from the scans scores 0 (``pointdr`` would score it 1, learned)."""
+    iou = base.class_iou(ALL, "semantickitti", "in_domain")
     above = [[sum(iou[c].values[k] > floor for c in CLASS_NAMES) for k in range(len(base.seeds))] for floor in (0, 1)]
     seeds = ", ".join(map(str, base.seeds))
     return (f"Classes {base.label} learned in-domain (of {len(CLASS_NAMES)}; seeds {seeds}): above 0 IoU "
