@@ -295,8 +295,7 @@ def _report(job, record, err, reused) -> None:
     what = "reused" if reused else ("failed" if err else "wrote")
     print(f"{what} {job.record}" + (f": {err}" if err else ""), file=sys.stderr if err else sys.stdout)
     made = (record or {}).get("method_source") if reused else None
-    method = (record or {}).get("config", {}).get("method")
-    if made is None or (method, made) in _NOTED:
+    if made is None or (method := record["config"]["method"], made) in _NOTED:
         return
     path, digest = source_file(method)
     if made == digest:
@@ -313,14 +312,20 @@ def _diff_hint(record: dict, path: str | None) -> str:
     import subprocess
     from pathlib import Path
 
+    from .records import clone_root
+
     commit = (record.get("environment") or {}).get("git_commit") or ""
     if commit.endswith("+dirty"):
         return f" (made from uncommitted changes to {commit[:12]}: no diff shows the code that made it)"
-    clone = Path(__file__).resolve().parents[2]
-    if not commit or path is None or not (clone / ".git").exists() or not Path(path).resolve().is_relative_to(clone):
+    clone = clone_root() if commit and path is not None else None
+    if clone is None or not Path(path).resolve().is_relative_to(clone):
         return ""
     rel = Path(path).resolve().relative_to(clone).as_posix()
-    known = subprocess.run(["git", "-C", str(clone), "cat-file", "-e", f"{commit}:{rel}"], capture_output=True)
+    try:
+        known = subprocess.run(["git", "-C", str(clone), "cat-file", "-e", f"{commit}:{rel}"], capture_output=True,
+                               timeout=5)  # fmt: skip
+    except (OSError, subprocess.SubprocessError):
+        return ""
     return f" (`git -C {clone} diff {commit[:12]} -- {rel}` shows what changed)" if known.returncode == 0 else ""
 
 

@@ -313,16 +313,24 @@ def metrics(confusion: WeatherConfusion) -> dict[str, Any]:
 CODE_PATHS = ("src", "methods", "pyproject.toml")
 
 
+def clone_root() -> Path | None:
+    """The top of the git checkout this stfbench runs from; None outside one, or without git."""
+    try:
+        top = subprocess.run(["git", "rev-parse", "--show-toplevel"], cwd=Path(__file__).resolve().parent,
+                             capture_output=True, text=True, timeout=5)  # fmt: skip
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return Path(top.stdout.strip()) if top.returncode == 0 and top.stdout.strip() else None
+
+
 def git_commit() -> str | None:
     """The commit of the code that makes this run, ``+dirty`` where :data:`CODE_PATHS` have changes or
     untracked files (ignored ones, ``__pycache__``, do not count)."""
     here = Path(__file__).resolve().parent
     try:
         out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True, timeout=5)
-        top = subprocess.run(["git", "rev-parse", "--show-toplevel"], cwd=here, capture_output=True, text=True,
-                             timeout=5).stdout.strip() or str(here)  # fmt: skip
         status = ["git", "status", "--porcelain", "--untracked-files=normal", "--", *CODE_PATHS]
-        dirty = subprocess.run(status, cwd=top, capture_output=True, text=True, timeout=5)
+        dirty = subprocess.run(status, cwd=clone_root() or here, capture_output=True, text=True, timeout=5)
     except (OSError, subprocess.SubprocessError):
         return None
     if out.returncode:
