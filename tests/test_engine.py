@@ -207,16 +207,24 @@ def test_another_seed_gives_another_run(ci_runs):
     assert first["training"]["curve"] != other["training"]["curve"]
 
 
-def test_the_retrain_command_a_missing_checkpoint_names_remakes_it_and_touches_no_record(tmp_path, tiny, capsys):
+@pytest.mark.parametrize(
+    ("preset", "method", "sets", "flags"),
+    [("tiny", "dropout", {"p": "0.3"}, ["--set", "p=0.3"]),  # a variant: its non-default parameters
+     ("tiny+plain-ce", "lga", {"window": "128", "k": "4"}, ["--set", "window=128", "--set", "k=4"])],  # a study's
+)  # fmt: skip
+def test_the_retrain_command_a_missing_checkpoint_names_remakes_it_and_touches_no_record(
+    tmp_path, tiny, capsys, preset, method, sets, flags
+):
     import shlex
 
     from stfbench.records import retrain_command
 
-    job, record = only(run(request(tmp_path, preset="tiny", methods=["dropout"], sets={"p": "0.3"})))
+    job, record = only(run(request(tmp_path, preset=preset, methods=[method], sets=sets)))
     kept, before = job.record.read_bytes(), torch.load(job.checkpoint, weights_only=False)
     job.checkpoint.unlink()
     command = shlex.split(retrain_command(record["config"], job.checkpoint.parent))
-    assert command[:2] == ["stfbench", "run"] and "p=0.3" in command
+    assert command[:2] == ["stfbench", "run"] and command[command.index("--preset") + 1] == preset
+    assert [c for i, c in enumerate(command) if "--set" in command[i - 1 : i + 1]] == flags  # only the variant's
     command[command.index("--runs") + 1] = str(tmp_path / "scratch")
     assert main(command[1:]) == 0
     capsys.readouterr()
@@ -850,6 +858,15 @@ def test_preset_schedule_is_warmup_then_cosine():
     lrs = [p.learning_rate(i, 40) for i in range(40)]
     assert lrs[0] == pytest.approx(0.01) and lrs[9] == pytest.approx(0.1)
     assert all(a >= b for a, b in zip(lrs[10:], lrs[11:], strict=False)) and lrs[-1] < 0.01
+
+
+def test_a_preset_with_a_named_change_is_the_preset_with_that_change_and_a_preset_of_its_own():
+    cpu, plain = presets.get_preset("cpu"), presets.get_preset("cpu+plain-ce")  # a study's, also a --preset
+    assert (plain.class_weighting, plain.lovasz) == ("none", 0.0) != (cpu.class_weighting, cpu.lovasz)
+    same = lambda p: {**p.schedule(), "name": None, "class_weighting": None, "lovasz": None}  # noqa: E731
+    assert same(plain) == same(cpu) and plain.name == "cpu+plain-ce"
+    with pytest.raises(StfbenchError, match="preset 'cpu\\+nope': unknown change 'nope'.*valid: plain-ce"):
+        presets.get_preset("cpu+nope")
 
 
 def test_parallel_jobs_give_the_same_records_as_serial_runs(tmp_path, ci_runs):

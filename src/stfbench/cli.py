@@ -530,12 +530,14 @@ def _backbones(args: argparse.Namespace) -> int:
 def _presets(args: argparse.Namespace) -> int:
     from tabulate import tabulate
 
-    from .engine.presets import PRESETS
+    from .engine.presets import CHANGES, PRESETS
 
     rows = [(p.name, p.source_scans or "all", p.target_scans or "all", p.iterations or f"{p.epochs} epochs",
              p.batch_size, p.lr, p.backbone, p.description) for p in PRESETS.values()]  # fmt: skip
     print(tabulate(rows, headers=("preset", "source", "target", "iterations", "batch", "lr", "backbone", ""),
                    tablefmt="github"))  # fmt: skip
+    for name, changes in CHANGES.items():
+        print(f"PRESET+{name}: PRESET with {', '.join(f'{k}={v}' for k, v in changes.items())}")
     return 0
 
 

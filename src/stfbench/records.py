@@ -44,10 +44,13 @@ def retrain_command(config: dict[str, Any], checkpoints: Path | str) -> str:
     (its name is the config's hash) and touches no record of it: the run again, into a scratch
     ``--runs``. On the machine that made the record, the model is the same bit for bit. A real dataset's
     kind needs its path after it (``semantickitti:PATH``: the record keeps the kind, not the path)."""
-    import re
+    import shlex
 
-    inner = config["variant"].partition("[")[2].rstrip("]")
-    sets = "".join(f" --set {kv}" for kv in re.split(r",(?=\w+=)", inner) if kv)
+    # the variant's name lists the parameters that differ from the defaults (methods.variant_name); their
+    # values come from the resolved params, so a value with a comma or a bracket in it is set as it was
+    named = config["variant"].partition("[")[2]
+    sets = "".join(f" --set {shlex.quote(f'{k}={v}')}" for k, v in config.get("params", {}).items()
+                   if f"[{k}=" in f"[{named}" or f",{k}=" in named)  # fmt: skip
 
     def data(kind: str) -> str:
         return kind if kind.startswith("synthetic") else f"{kind}:PATH"

@@ -13,10 +13,10 @@ study          rows                                        source               
                ``unimix``, ``source_only``
 =============  ==========================================  ============================  ===============
 
-``plain_ce`` reruns three rows of Table I under the papers' plain cross-entropy (the preset with
-:data:`PLAIN_CE`'s changes, records under ``<preset>+plain-ce``): where the recipe's base loss is class
-weighted, lga's own class weights (its eq. 4) would otherwise be neither credited twice nor hidden
-(issue #12).
+``plain_ce`` reruns three rows of Table I under the papers' plain cross-entropy (the preset with the
+change ``plain-ce`` of :data:`stfbench.engine.presets.CHANGES`, records under ``<preset>+plain-ce``):
+where the recipe's base loss is class weighted, lga's own class weights (its eq. 4) would otherwise be
+neither credited twice nor hidden (issue #12).
 
 ``bridge`` asks whether UniMix's gain needs the target's own corruption model: on the synthetic target
 its bridge scans come from the very simulator that made the target's weather (:mod:`stfbench_methods.unimix`),
@@ -42,7 +42,6 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any
 
 from .registry import Registry
 from .taxonomy import CLASS_NAMES
@@ -76,8 +75,9 @@ class Study:
     seeds: tuple[int, ...] = (0, 1, 2, 3, 4)
     #: reference rows, run with the study and shown apart, never a baseline for a difference (issue #12)
     references: tuple[Row, ...] = ()
-    #: ``(suffix, preset fields)``: a recipe change for every row (records under ``<preset>+<suffix>``)
-    schedule: tuple[str, Mapping[str, Any]] | None = None
+    #: a named recipe change for every row (:data:`stfbench.engine.presets.CHANGES`; records under
+    #: ``<preset>+<change>``)
+    schedule: str | None = None
     #: the table reads only ``seeds``' records, so that every row averages the same seeds (a row whose
     #: method has more, from another study, would otherwise average those too)
     common_seeds: bool = False
@@ -90,7 +90,7 @@ class Study:
         """The preset this study's runs use when the study is run with ``base``."""
         from .engine.presets import derived
 
-        return base if self.schedule is None else derived(base, *self.schedule)
+        return base if self.schedule is None else derived(base, self.schedule)
 
 
 def every_method() -> tuple[Row, ...]:
@@ -103,9 +103,6 @@ def every_method() -> tuple[Row, ...]:
 
 #: Trained on the STF-like train split with its labels: not source-only (the paper's Table I has one).
 ORACLE = Row("Oracle (STF-like train split, labelled)", "source_only", paper="Oracle", source="synthetic-stf")
-
-#: The papers' loss: cross-entropy without class weights or a Lovász term (the study ``plain_ce``).
-PLAIN_CE = ("plain-ce", {"class_weighting": "none", "lovasz": 0.0})
 
 #: The ordering the paper's Tables I and IV report (39.2 > 35.8 > 25.7 > 24.4; 22.1 > 19.6 > 15.2 > 15.0).
 ORDERING = ("Ours (lga)", "LiDARWeather", "Dropout", "Source-only")
@@ -146,7 +143,7 @@ STUDIES: Registry[Study] = Registry.of(
               references=(ORACLE,)),
         Study("plain_ce", "Table I rows under the papers' plain cross-entropy", "synthetic-kitti", (
             Row("Source-only", "source_only"), Row("LiDARWeather", "lidarweather"), Row("Ours (lga)", "lga"),
-        ), "Source-only", CLASS_NAMES, None, seeds=(0, 1, 2), schedule=PLAIN_CE),
+        ), "Source-only", CLASS_NAMES, None, seeds=(0, 1, 2), schedule="plain-ce"),
         Study("bridge", "UniMix with one weather family held out of its bridge (not in the paper)",
               "synthetic-kitti", (
             Row("Source-only", "source_only"), Row("UniMix", "unimix"),

@@ -21,6 +21,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
+from ..errors import StfbenchError
 from ..registry import Registry
 
 
@@ -165,17 +166,34 @@ PRESETS: Registry[Preset] = Registry.of(
 )  # fmt: skip
 
 
-get_preset = PRESETS.get
+#: Named recipe changes: preset ``BASE+NAME`` is ``BASE`` with them (``cpu+plain-ce``). A study that
+#: changes the recipe for all its rows (:attr:`stfbench.studies.Study.schedule`) names one, and its records
+#: keep apart, under their own preset folder, each stating the change in its schedule.
+CHANGES: dict[str, dict[str, Any]] = {
+    "plain-ce": {"class_weighting": "none", "lovasz": 0.0},  # the papers' loss: no class weights, no Lovász
+}
 
 
-def derived(base: str, suffix: str, changes: Mapping[str, Any]) -> str:
-    """The name of preset ``base`` with the schedule ``changes``, ``BASE+SUFFIX`` (registered on first use):
-    a study that changes the recipe for all its rows (:attr:`stfbench.studies.Study.schedule`) keeps its
-    records apart, under their own preset folder, and states the change in every record's schedule."""
+def get_preset(name: str) -> Preset:
+    """The preset ``name``: a registered one, or ``BASE+CHANGE`` with a change of :data:`CHANGES` (so that a
+    record's preset, ``cpu+plain-ce``, is also a ``--preset`` that remakes it)."""
+    base, plus, change = name.partition("+")
+    if plus and name not in PRESETS:
+        if change not in CHANGES:
+            raise StfbenchError(
+                f"preset {name!r}: unknown change {change!r} after the '+'; valid: {', '.join(CHANGES)}"
+            )
+        return PRESETS.get(derived(base, change))
+    return PRESETS.get(name)
+
+
+def derived(base: str, change: str) -> str:
+    """The name of preset ``base`` with the named change (:data:`CHANGES`), ``BASE+CHANGE``, registered
+    on first use."""
     from dataclasses import replace
 
-    name = f"{base}+{suffix}"
+    name = f"{base}+{change}"
     if name not in PRESETS:
         p = PRESETS.get(base)
-        PRESETS.register(replace(p, name=name, description=f"{p.description}; {suffix}", **changes))
+        PRESETS.register(replace(p, name=name, description=f"{p.description}; {change}", **CHANGES[change]))
     return name
