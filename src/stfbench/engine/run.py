@@ -6,7 +6,6 @@ processes with ``torchrun``.
 from __future__ import annotations
 
 import os
-import re
 import time
 import traceback
 from collections.abc import Callable, Sequence
@@ -240,23 +239,28 @@ def _keyed(request: Request, preset: Preset, source: DataSpec, target: DataSpec,
 def _failure(err: BaseException) -> StfbenchError:
     """A failed run's error as the CLI prints it: a :class:`StfbenchError` as it is; any other (a
     plug-in's ``IndexError``) as its type, its message and the innermost line outside stfbench's core
-    that raised it (the plug-in's own), in this process or in a ``--jobs`` worker (whose traceback
-    comes as text), so that one bug fails one run, readably."""
+    that raised it (the plug-in's own), so that one bug fails one run, readably. A ``--jobs`` worker
+    makes it where the traceback is (:func:`_worker`)."""
     if isinstance(err, StfbenchError):
         return err
-    remote = getattr(err.__cause__, "tb", None)  # concurrent.futures' _RemoteTraceback: the worker's text
-    frames = (re.findall(r'File "([^"]+)", line (\d+), in (\S+)', remote) if isinstance(remote, str) else
-              [(f.filename, f.lineno, f.name) for f in traceback.extract_tb(err.__traceback__)])  # fmt: skip
     core = str(Path(__file__).resolve().parents[1])  # the innermost line outside the core: the plug-in's
-    frames = [f for f in frames if not str(f[0]).startswith(core)] or frames
-    where = f" (raised at {frames[-1][0]}:{frames[-1][1]}, in {frames[-1][2]})" if frames else ""
+    frames = traceback.extract_tb(err.__traceback__)
+    frames = [f for f in frames if not f.filename.startswith(core)] or frames
+    where = f" (raised at {frames[-1].filename}:{frames[-1].lineno}, in {frames[-1].name})" if frames else ""
     wrapped = StfbenchError(f"{type(err).__name__}: {err}{where}")
     wrapped.__cause__ = err
     return wrapped
 
 
 def _worker(job: Job, request: Request) -> dict[str, Any]:
-    return execute(job, request)
+    """One job in a ``--jobs`` worker; its failure comes back as :func:`_failure` made it here, so that
+    the report names the worker's line and a plug-in's unpicklable exception still comes back."""
+    try:
+        return execute(job, request)
+    except StfbenchError:
+        raise
+    except Exception as err:
+        raise _failure(err) from None
 
 
 def _folders(request: Request) -> None:
