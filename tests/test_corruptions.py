@@ -7,9 +7,10 @@ import pytest
 
 from stfbench.corruptions import CORRUPTIONS, SEVERITIES, UNLABELLED, VEHICLES, rings
 from stfbench.errors import StfbenchError
+from stfbench.geometry import beam_rows, stored_rings
 from stfbench.scan import Scan
 from stfbench.synth.worlds import simulate
-from stfbench.taxonomy import IGNORE, get_label_map
+from stfbench.taxonomy import CLASS_NAMES, IGNORE, get_label_map
 
 
 @pytest.fixture(scope="module")
@@ -41,6 +42,16 @@ def _changed(before: Scan, after: Scan) -> int:
     return (len(before) - unchanged) + (len(after) - unchanged)
 
 
+def test_a_scan_without_a_ring_column_gets_its_rings_from_its_storage_order(scan):
+    # a SemanticKITTI .bin keeps no ring: KITTI's files, and stfbench's synthetic ones, are stored ring by ring
+    read = Scan(scan.points, scan.labels, scan.raw_labels, scan_id=scan.scan_id)
+    assert np.array_equal(rings(read), scan.ring)  # every point's own laser, not an elevation bin
+    assert np.array_equal(stored_rings(scan.xyz[::-1]), 63 - scan.ring[::-1])  # stored the other way round
+    shuffled = np.random.default_rng(0).permutation(len(scan))
+    assert stored_rings(scan.xyz[shuffled]) is None  # no ring order: the elevation bins, an approximation
+    assert np.array_equal(rings(Scan(scan.points[shuffled], scan_id="x")), beam_rows(scan.xyz[shuffled], 64))
+
+
 def test_beam_missing_removes_whole_rings_of_the_inner_ones(scan):
     out = corrupt("beam_missing", scan, "heavy")
     before, after = set(np.unique(rings(scan))), set(np.unique(rings(out)))
@@ -55,20 +66,27 @@ def test_crosstalk_adds_displaced_echoes_labelled_ignore(scan):
     n = int(round(0.010 * len(scan)))
     assert len(out) == len(scan) + n and np.array_equal(out.points[: len(scan)], scan.points)
     assert np.all(out.labels[len(scan) :] == IGNORE) and np.all(out.raw_labels[len(scan) :] == UNLABELLED)
-    moved = CORRUPTIONS["crosstalk"].apply(scan, 0.010, np.random.default_rng(0), replace=True)
-    assert len(moved) == len(scan) and (moved.raw_labels == UNLABELLED).sum() >= n  # Robo3D's variant
+    moved = CORRUPTIONS["crosstalk"].apply(scan, 0.010, np.random.default_rng(0), replace=True)  # Robo3D's variant
+    changed = np.any(moved.points[:, :3] != scan.points[:, :3], axis=1)
+    assert changed.sum() == n and np.all(moved.raw_labels[changed] == UNLABELLED)
+    shift = (moved.points[changed, :3] - scan.points[changed, :3]).astype(np.float64)
+    assert shift.std(0) == pytest.approx([3.0] * 3, rel=0.1) and np.abs(shift.mean(0)).max() < 0.5  # N(0, 3^2) m
 
 
 def test_incomplete_echo_removes_only_the_darkest_returns_of_vehicles(scan):
     out = corrupt("incomplete_echo", scan, "light")
-    vehicle = np.isin(scan.raw_labels, VEHICLES)
-    assert np.array_equal(out.points[~np.isin(out.raw_labels, VEHICLES)], scan.points[~vehicle])
-    for cls in np.unique(scan.raw_labels[vehicle]):
-        before = scan.points[scan.raw_labels == cls, 3]
-        after = out.points[out.raw_labels == cls, 3]
+    vehicles = [CLASS_NAMES.index(name) for name in VEHICLES]
+    assert [CLASS_NAMES[c] for c in vehicles] == ["car", "bicycle", "motorcycle", "truck", "other-vehicle"]
+    vehicle = np.isin(scan.labels, vehicles)  # parked and moving raw ids alike; a bicyclist is a person
+    assert np.array_equal(out.points[~np.isin(out.labels, vehicles)], scan.points[~vehicle])
+    checked = 0
+    for cls in vehicles:
+        before, after = scan.points[scan.labels == cls, 3], out.points[out.labels == cls, 3]
         if len(before) > 10:
             assert len(after) == len(before) - round(0.75 * len(before))
             assert after.min() >= np.sort(before)[round(0.75 * len(before)) - 1]  # the dark ones went
+            checked += 1
+    assert checked >= 1  # the scan holds vehicles enough that the rule is tried
 
 
 def test_motion_blur_shifts_the_scan_and_jitters_each_point_by_the_stated_amount(scan):
@@ -83,9 +101,12 @@ def test_motion_blur_shifts_the_scan_and_jitters_each_point_by_the_stated_amount
 
 
 def test_cross_sensor_is_a_sparser_sensor(scan):
-    counts = [len(np.unique(rings(corrupt("cross_sensor", scan, sev)))) for sev in SEVERITIES]
-    assert counts[0] > counts[1] > counts[2] and counts[0] <= 64 - 16
-    assert len(corrupt("cross_sensor", scan, "light")) <= (len(scan) + 1) // 2
+    for severity, drop in CORRUPTIONS["cross_sensor"].levels.items():
+        out = corrupt("cross_sensor", scan, severity)
+        kept = set(range(64)) - set(drop.tolist())
+        assert set(np.unique(rings(out)).tolist()) == kept and len(kept) == {"light": 48, "moderate": 32, "heavy": 16}[
+            severity]  # fmt: skip
+        assert len(out) == (np.isin(scan.ring, list(kept)).sum() + 1) // 2  # then every second point
 
 
 def test_fog_snow_and_wet_ground_use_stfbenchs_physics(scan):

@@ -12,44 +12,67 @@ corruption           what it does                                          light
                      fixed backscatter ``beta`` per level and the          (1/m)
                      extinction alpha drawn per scan from
                      {0.005, 0.01, 0.02, 0.03, 0.06} (Robo3D's set
-                     also holds 0, which leaves a scan clear)
+                     also holds 0, which leaves a scan clear); clutter
+                     ranges jittered by ``10 Beta(2, 20)`` m and its
+                     intensity clipped at 1, where Robo3D divides by
+                     ``U(R0 - 10, R0 + 10)`` and does not clip
 ``wet_ground``       stfbench's Fresnel water film on road, parking,       0.2 / 1.0 / 1.2 mm
-                     sidewalk and other-ground (returns below the
-                     detection threshold vanish); Robo3D also raises
-                     the noise floor (0.3 / 0.3 / 0.7), ours is the
-                     sensor's
+                     sidewalk, other-ground and lane-marking (Robo3D:
+                     the first four; lane-marking maps to road), returns
+                     below the detection threshold vanish; Robo3D also
+                     raises the noise floor (0.3 / 0.3 / 0.7), ours is
+                     the sensor's
 ``snow``             stfbench's snowfall (Gunn-Marshall flakes that        0.5 / 1.0 / 2.5 mm/h
                      occlude, scatter and add clutter, slush on the        water equivalent
                      ground), on the scan's own beams (a read scan has
-                     no record of the rays that returned nothing)
+                     no record of the rays that returned nothing).
+                     **Lighter than Robo3D's**: its levels are
+                     snowfall rates with terminal velocities
+                     (0.5, 2.0) / (1.0, 1.6) / (2.5, 1.6), and it
+                     feeds Gunn-Marshall the equivalent rain rate
+                     r_r = 2.24 / 8.85 / 34.97 mm/h; ours feeds it the
+                     water-equivalent rate, as Gunn and Marshall
+                     define it, so heavy has flakes of 0.6 mm mean
+                     against 2.2 mm and about a fifth of the
+                     extinction (``2 N0 / Lambda^3``); the STF-like
+                     target's snow is on this same scale
 ``motion_blur``      one translation ``N(0, sigma^2)`` of the whole scan,  sigma 0.20 / 0.25 / 0.30 m
                      then per point ``N(0, (0.1 sigma)^2)`` in x and y and
-                     ``N(0, (0.05 sigma)^2)`` in z, clipped at 3 sd
+                     ``N(0, (0.05 sigma)^2)`` in z, clipped at 3 sd of
+                     the jitter (Robo3D clips at 3 sigma, which never
+                     binds)
 ``beam_missing``     ``k`` rings drawn from 4..58 *with replacement*       k = 16 / 32 / 48
                      (so fewer distinct ones), their points removed
 ``crosstalk``        a share ``p`` of the points echoed by another         p = 0.006 / 0.008 / 0.010
-                     sensor: copies displaced by ``N(0, 3^2)`` m (and
-                     intensity), added; Robo3D moves the picked points
-                     instead (``replace=True``)
+                     sensor: copies displaced by ``N(0, 3^2)`` m and
+                     intensity, clipped to [0, 1] (so nearly 0 or 1;
+                     Robo3D does not clip), added; Robo3D moves the
+                     picked points instead (``replace=True``)
 ``incomplete_echo``  of each vehicle class (car, bicycle, motorcycle,      r = 0.75 / 0.85 / 0.95
-                     truck, other-vehicle) with more than 10 points, the
-                     share ``r`` with the lowest intensity removed (dark or
+                     truck, other-vehicle; its parked and moving raw
+                     ids together) with more than 10 points, the share
+                     ``r`` with the lowest intensity removed (dark or
                      specular paint returns no echo); Robo3D removes a
                      random share (``lowest=False``)
-``cross_sensor``     a sparser sensor: rings removed (``1:64:4``,          16 / 32 / 48 rings
-                     ``1:64:2``, ``1:64:1.33``), then every second
+``cross_sensor``     a sparser sensor: rings removed (``1:64:4``,          16 / 32 / 48 of the 64
+                     ``1:64:2``, ``1:64:1.33``), then every second         rings removed
                      remaining point
 ===================  ====================================================  =========================
 
-``stfbench corrupt`` writes the corrupted scans as Robo3D's SemanticKITTI-C does, one SemanticKITTI tree
-per level, ``OUT/<corruption>/<severity>/sequences/08/{velodyne,labels}/NNNNNN.{bin,label}``, so other
-tools read each level (``semantickitti:OUT/fog/light``); beside them ``OUT/clean`` (the same scans
-uncorrupted, for the resilience rate's clean mIoU) and ``OUT/corruptions.json``, the manifest (source,
-seed, levels, the code's digest). Scan ``k`` of a level draws from its own stream (:func:`scan_rng`), so
-a level is the same whichever others are written beside it, and on any number of processes.
+``stfbench corrupt`` writes one SemanticKITTI tree per level,
+``OUT/<corruption>/<severity>/sequences/08/{velodyne,labels}/NNNNNN.{bin,label}``, so that any
+SemanticKITTI reader reads each level (``semantickitti:OUT/fog/light``; Robo3D's SemanticKITTI-C keeps
+the same ``<corruption>/<severity>`` folders with its files under them); beside them ``OUT/clean`` (the
+same scans uncorrupted, for the resilience rate's clean mIoU) and ``OUT/corruptions.json``, the manifest
+(source, seed, levels, the code's digest). Scan ``k`` of a level draws from its own stream
+(:func:`scan_rng`), so a level is the same whichever others are written beside it, and on any number of
+processes.
 
-The ring of a point is the scan's own (SemanticSTF stores it) or its elevation bin in a 64-row range
-image (:func:`stfbench.geometry.beam_rows`; Robo3D recovers it from KITTI's storage order instead).
+The ring of a point is the scan's own where it has one (SemanticSTF stores it); else it is read from the
+storage order, ring by ring as KITTI's files and stfbench's synthetic ones are
+(:func:`stfbench.geometry.stored_rings`, the order Robo3D's ``get_kitti_ringID`` reads); for a scan in
+no such order (a shuffled or merged one), its elevation bin in a 64-row range image
+(:func:`stfbench.geometry.beam_rows`), an approximation.
 """
 
 from __future__ import annotations
@@ -65,15 +88,15 @@ from typing import Any
 import numpy as np
 
 from .errors import StfbenchError
-from .geometry import beam_rows
+from .geometry import beam_rows, stored_rings
 from .registry import Registry
 from .scan import Scan
-from .taxonomy import get_label_map
+from .taxonomy import CLASS_NAMES, get_label_map
 
 SEVERITIES = ("light", "moderate", "heavy")
 UNLABELLED = 0  # the raw id of points a corruption makes
 FOG_ALPHAS = (0.005, 0.01, 0.02, 0.03, 0.06)
-VEHICLES = (10, 11, 13, 15, 18, 20, 252, 253, 257, 258, 259)  # raw ids: car .. other-vehicle, moving ones
+VEHICLES = ("car", "bicycle", "motorcycle", "truck", "other-vehicle")  # Robo3D's, as classes (moving ones too)
 
 
 @dataclass(frozen=True)
@@ -97,7 +120,10 @@ class Corruption:
 
 def rings(scan: Scan) -> np.ndarray:
     """The laser ring of each point (module docstring)."""
-    return scan.ring if scan.ring is not None else beam_rows(scan.xyz, 64).astype(np.uint8)
+    if scan.ring is not None:
+        return scan.ring
+    stored = stored_rings(scan.xyz)
+    return stored if stored is not None else beam_rows(scan.xyz, 64).astype(np.uint8)
 
 
 def _keep(scan: Scan, keep: np.ndarray) -> Scan:
@@ -172,9 +198,9 @@ def crosstalk(scan: Scan, p: float, rng: np.random.Generator, replace: bool = Fa
 
 def incomplete_echo(scan: Scan, r: float, rng: np.random.Generator, lowest: bool = True) -> Scan:
     keep = np.ones(len(scan), bool)
-    raw = scan.raw_labels
-    for cls in VEHICLES:
-        idx = np.flatnonzero(raw == cls)
+    classes = get_label_map("semantickitti").apply(scan.raw_labels)  # the tree's raw ids are SemanticKITTI's
+    for name in VEHICLES:
+        idx = np.flatnonzero(classes == CLASS_NAMES.index(name))
         if len(idx) <= 10:
             continue
         n = int(round(r * len(idx)))

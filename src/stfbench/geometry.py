@@ -52,6 +52,36 @@ def beam_rows(xyz: np.ndarray, rows: int = 64, fov_up: float = 3.0, fov_down: fl
     return _rows(xyz, np.sqrt(np.einsum("ij,ij->i", xyz, xyz)), rows, fov_up, fov_down)
 
 
+def stored_rings(xyz: np.ndarray, window: int = 32) -> np.ndarray | None:
+    """The laser ring of each point of a scan stored ring by ring, as KITTI's ``.bin`` files and
+    stfbench's synthetic ones are (``None`` where the points are not in that order), numbered in storage
+    order. A rotating sensor's ring spans one turn of azimuth, so the unwrapped azimuth along the file
+    counts the rings, ``floor((phi_i - phi_0) / 2 pi)`` (the order Robo3D's ``get_kitti_ringID`` reads);
+    the rings' ends overlap by a column or so, so each end is then moved, within ``window`` points, to
+    the largest step in elevation there.
+
+    The order is taken as ring by ring where the azimuth runs one way along the file (under 1 % of the
+    steps back by more than a degree) and makes at most 255 turns."""
+    xyz = np.asarray(xyz, dtype=np.float64)
+    if len(xyz) < 2:
+        return np.zeros(len(xyz), np.uint8) if len(xyz) else None
+    phi = np.unwrap(np.arctan2(xyz[:, 1], xyz[:, 0]))
+    phi = (phi - phi[0]) * (1.0 if phi[-1] >= phi[0] else -1.0)
+    if np.mean(np.diff(phi) < -np.radians(1.0)) > 0.01 or phi[-1] >= 255 * 2 * np.pi:
+        return None
+    turn = np.floor(phi / (2 * np.pi)).astype(np.int64)
+    ends = np.flatnonzero(np.diff(turn) > 0)  # the last point of each ring but the last, roughly
+    elevation = np.arctan2(xyz[:, 2], np.hypot(xyz[:, 0], xyz[:, 1]))
+    step = np.abs(np.diff(elevation))  # step[i]: between points i and i + 1
+    starts = []
+    for end in ends:
+        lo, hi = max(end - window, 0), min(end + window + 1, len(step))
+        starts.append(lo + int(np.argmax(step[lo:hi])) + 1)
+    ring = np.zeros(len(xyz), np.int64)
+    np.add.at(ring, np.asarray(starts, np.int64), 1)
+    return np.cumsum(ring).astype(np.uint8)
+
+
 def project(xyz: np.ndarray, height: int = 64, width: int = 2048, fov_up: float = 3.0, fov_down: float = -25.0):
     """Spherical projection of ``xyz`` (N, 3) onto a ``height x width`` image (degrees for the FOV).
 
