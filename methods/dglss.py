@@ -22,7 +22,10 @@ From the paper and its released code (``gzgzys9887/DGLSS``: ``datasets/augmentor
   the entries that are non-zero in both.
 * Loss ``CE(orig) + CE(aug) + sifc_weight SIFC + scc_weight SCC``.
 
-Where this differs from the release: SIFC compares the backbone's last decoder features of each point
+Where this differs from the release: the cross-entropy is the engine's base loss of each view, summed
+(the release takes one mean over the two views' points together, about half the sum, so SIFC and SCC
+weigh relatively twice as much there); SCC is the mean of each pair's mean, where the release pools the
+entries of every pair into one mean; SIFC compares the backbone's last decoder features of each point
 (stfbench's backbones expose no bottleneck; the release compares the stride-16 encoder voxels, matched
 by coordinates), and neighbours are searched in metres among the sparse view's points; the classes are
 the 19 of the protocol (the release trains on 10 common classes, with Adam for 100k steps): the schedule
@@ -40,6 +43,7 @@ from scipy.spatial import cKDTree
 from torch import nn
 
 from stfbench.config import param
+from stfbench.errors import StfbenchError
 from stfbench.geometry import beam_rows
 from stfbench.methods import METHODS, Method
 from stfbench.scan import Scan
@@ -55,6 +59,12 @@ class Params:
     k: int = param(3, "SIFC: neighbours of a dropped point", ge=1)
     affinity: float = param(0.707, "SIFC: least cosine of a neighbour's original features", ge=-1, le=1)
     dim: int = param(64, "SCC: projection size", ge=1)
+
+    def __post_init__(self) -> None:
+        if self.keep_low > self.keep_high:
+            raise StfbenchError(f"method dglss: keep_low {self.keep_low} is above keep_high {self.keep_high}")
+        if int(self.keep_low * 64) < 1:
+            raise StfbenchError(f"method dglss: keep_low {self.keep_low} keeps no ring of 64 (at least 1/64)")
 
 
 def sparser_view(scan: Scan, rng: np.random.Generator, low: float, high: float, rows: int = 64) -> np.ndarray:

@@ -16,7 +16,8 @@ were not available to us):
 * **MIL**: an EMA teacher of the backbone (``theta_t <- 0.999 theta_t + 0.001 theta_s`` after every step,
   buffers copied) sees the same batch without gradient, in training mode with PUM active, as the release
   runs it; with ``u_i = var_c z^s_ic`` the variance of the student's logits over the classes,
-  ``L_UI = mean_(i, c) [exp(-u_i) |z^s_ic - z^t_ic| + u_i]`` over the supervised points.
+  ``L_UI = mean_(i, c) [exp(-u_i) |z^s_ic - z^t_ic| + u_i]`` over the labelled supervised points (our
+  choice: the release averages over every voxel, unlabelled ones too).
 * Loss ``CE + lambda L_UI``, lambda 3e-4 (``configs/kitti2stf/minkunet/DGUIL.yaml``).
 
 The release selects its checkpoint by the SemanticSTF test mIoU, i.e. on the target; stfbench never

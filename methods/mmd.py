@@ -14,7 +14,8 @@ stated anywhere we could read (its baselines are not in its released code). Our 
   ``g`` in 1e-3 .. 1e3 (DomainBed's MMD baseline), and the biased estimator
   ``MMD^2 = mean k(x, x') + mean k(y, y') - 2 mean k(x, y)`` (zero for equal samples).
 * No autoencoder and no adversarial prior (DomainBed's MMD baseline keeps only this term).
-* Loss ``CE(scan) + CE(view) + weight MMD^2``, weight 1.
+* Loss ``CE(scan) + CE(view) + weight MMD^2``, weight 1; a step where a view has fewer than two
+  labelled supervised points has no MMD term.
 """
 
 from __future__ import annotations
@@ -68,5 +69,8 @@ class MMD(Method):
         n = self.params.samples
         h_s = out_s.features[sample_rows(out_s.features, out_s.train_mask & (y_s != IGNORE), n, step.rng)]
         h_v = out_v.features[sample_rows(out_v.features, out_v.train_mask & (y_v != IGNORE), n, step.rng)]
+        # a view with fewer than two labelled supervised points has no sample to compare (the estimate
+        # of an empty sample is NaN): the step trains on the cross-entropies alone
+        term = mmd2(h_s, h_v) if min(len(h_s), len(h_v)) >= 2 else out_s.features.sum() * 0.0
         return {"ce": step.cross_entropy(out_s, y_s), "ce_view": step.cross_entropy(out_v, y_v),
-                "mmd": self.params.weight * mmd2(h_s, h_v)}  # fmt: skip
+                "mmd": self.params.weight * term}  # fmt: skip

@@ -10,8 +10,9 @@ corrupted counterpart within each LiDAR beam (ring), which is robust to lost poi
 per-beam aggregates. Every choice below is ours, documented so it can be changed with ``--set``:
 
 * The corrupted view: the training scan after a weather-like corruption of its own points: each point
-  kept with probability ``keep`` ~ U(``keep_min``, 1), positions jittered by N(0, ``jitter`` m) and
-  intensities scaled by U(0.5, 1) (fog and rain attenuate returns). Dropping and jittering keep every
+  kept with probability ``keep`` ~ U(``keep_min``, 1) (one draw per scan), positions jittered by
+  N(0, ``jitter`` m) per point, and every intensity of the scan scaled by one factor ~ U(0.5, 1) (fog
+  and rain attenuate returns). Dropping and jittering keep every
   surviving point's beam, so the two views' beams correspond.
 * Beams: the row of the point in a 64-row range image of the clean scan (the HDL-64's vertical field of
   view, +3 to -25 degrees, as :func:`stfbench.geometry.beam_rows`), since SemanticKITTI stores no ring.
@@ -21,7 +22,7 @@ per-beam aggregates. Every choice below is ours, documented so it can be changed
   Cityscapes-style categories, which keep every thing class apart from every stuff class.
 * Features: the backbone's last decoder features, L2-normalised per point. The bank holds one prototype
   per superclass, the mean clean-view feature of its labelled points, set at its first appearance and
-  then updated with momentum ``momentum`` after each step.
+  then updated with momentum ``momentum`` (0.99: ``P <- 0.99 P + 0.01 mean``) after each step.
 * ``L_FB = mean_i ||z_i - P_S(y_i)||^2`` over the corrupted view's labelled points (the prototypes carry
   no gradient); ``L_BFD = mean_(b, r) ||m_corrupt(b, r) - sg(m_clean(b, r))||^2`` over the beams ``r`` of
   each scan ``b`` present in both views, ``m`` the mean normalised feature of a beam's points: zero for

@@ -43,6 +43,7 @@ import numpy as np
 
 from stfbench import augment as A
 from stfbench.config import param
+from stfbench.errors import StfbenchError
 from stfbench.methods import METHODS, Method
 from stfbench.taxonomy import THINGS, WEATHERS
 
@@ -55,6 +56,10 @@ class Params:
     without: Literal["fog", "rain", "snow"] | None = param(
         None, "a weather family left out of the bridge (a check, not in the paper; module docstring)"
     )
+
+    def __post_init__(self) -> None:
+        if self.bands_min > self.bands_max:
+            raise StfbenchError(f"method unimix: bands_min {self.bands_min} is above bands_max {self.bands_max}")
 
 
 def bridge_weathers(without: str | None) -> tuple[str, ...]:

@@ -580,6 +580,26 @@ def test_ntn_feature_binding_pulls_each_point_to_its_superclass_prototype():
     assert float(feature_binding(z, sup, bank, seen)) == 0.0
 
 
+def test_ntn_bank_starts_at_a_superclass_first_prototype_then_moves_with_its_momentum():
+    import torch
+
+    method = build("ntn")
+    bank = method.memory
+    dim = bank.bank.shape[1]
+    protos = torch.nn.functional.normalize(torch.randn(7, dim, generator=torch.Generator().manual_seed(0)), dim=1)
+    present = torch.tensor([True, True, False, False, False, False, False])
+    method._prototypes = (protos, present)
+    method.after_step(None, {})
+    assert torch.equal(bank.bank[:2], protos[:2]) and bank.bank[2:].abs().sum() == 0
+    assert bank.seen.tolist() == present.tolist()
+    later = present.clone()
+    later[2] = True  # superclass 2 appears now: set, not blended with the zeros it held
+    method._prototypes = (-protos, later)
+    method.after_step(None, {})
+    torch.testing.assert_close(bank.bank[:2], 0.99 * protos[:2] - 0.01 * protos[:2])  # P <- 0.99 P + 0.01 mean
+    assert torch.equal(bank.bank[2], -protos[2]) and bank.bank[3:].abs().sum() == 0
+
+
 def test_dglss_keeps_whole_rings_and_its_consistencies_vanish_for_identical_views():
     import torch
     from stfbench_methods.dglss import class_correlation, scc, sifc, sparser_view
@@ -606,6 +626,48 @@ def test_dglss_keeps_whole_rings_and_its_consistencies_vanish_for_identical_view
     assert float(scc([c, other])) > 0
 
 
+def test_dglss_infers_a_dropped_points_target_from_its_affine_kept_neighbours():
+    import torch
+    from stfbench_methods.dglss import sifc
+
+    # four points on a line; point 1 is dropped: its neighbours are 0 (at 1 m) and 2 (at 2 m), point 3 (at 4 m)
+    # has the opposite original feature, so the affinity gate (cosine < 0.707) leaves it out
+    xyz = np.array([[0, 0, 0], [1, 0, 0], [3, 0, 0], [5, 0, 0]], np.float64)
+    f_orig = torch.tensor([[1.0, 0.0], [1.0, 0.0], [1.0, 0.1], [-1.0, 0.0]])
+    keep = np.array([0, 2, 3])
+    f_aug = torch.tensor([[2.0, 0.0], [4.0, 0.0], [9.0, 9.0]])  # the sparse view's features of points 0, 2, 3
+    w = np.array([1 / (1 + 1e-7), 1 / (2 + 1e-7)])
+    target = (w[0] * np.array([2.0, 0.0]) + w[1] * np.array([4.0, 0.0])) / w.sum()  # point 3 gated out
+    direct = np.abs(f_orig.numpy()[keep] - f_aug.numpy())
+    inferred = np.abs(f_orig.numpy()[1] - target)
+    by_hand = np.concatenate([direct, inferred[None]]).mean()
+    assert float(sifc(f_orig, f_aug, xyz, keep, 3, 0.707)) == pytest.approx(by_hand, rel=1e-6)
+
+
+def test_dglss_scc_compares_only_the_classes_present_in_both_scans():
+    import torch
+    from stfbench_methods.dglss import class_correlation, scc
+
+    z = torch.tensor([[1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
+    full = class_correlation(z, torch.tensor([0, 1, 2]))  # classes 0, 1 (at 45 degrees) and 2 present
+    part = class_correlation(torch.tensor([[1.0, 0.0], [1.0, 0.0]]), torch.tensor([0, 1]))  # class 2 absent
+    both = (full != 0) & (part != 0)
+    assert not both[2].any() and not both[:, 2].any() and both[:2, :2].all()  # class 2's row and column out
+    # |cos 45 - 1| in the two off-diagonal entries, 0 on the diagonal: the mean of four entries
+    assert float(scc([full, part])) == pytest.approx((1 - 2**-0.5) / 2, rel=1e-6)
+
+
+def test_dglss_and_unimix_refuse_a_lower_bound_above_the_upper():
+    from stfbench.methods import method_params
+
+    with pytest.raises(StfbenchError, match="keep_low 0.8 is above keep_high 0.5"):
+        method_params("dglss", {"keep_low": "0.8", "keep_high": "0.5"})
+    with pytest.raises(StfbenchError, match="keeps no ring of 64"):
+        method_params("dglss", {"keep_low": "0.01"})
+    with pytest.raises(StfbenchError, match="bands_min 5 is above bands_max 3"):
+        method_params("unimix", {"bands_min": "5", "bands_max": "3"})
+
+
 def test_mmd_is_zero_for_equal_samples_and_grows_with_a_shift():
     import torch
     from stfbench_methods.mmd import mmd2
@@ -614,6 +676,22 @@ def test_mmd_is_zero_for_equal_samples_and_grows_with_a_shift():
     assert float(mmd2(x, x.clone())) == pytest.approx(0.0, abs=1e-6)
     shifts = [float(mmd2(x, x + s)) for s in (0.1, 0.5, 2.0)]
     assert 0 < shifts[0] < shifts[1] < shifts[2]
+
+
+def test_an_mmd_step_with_no_labelled_point_trains_on_its_cross_entropies_and_is_not_nan():
+    import torch
+
+    from stfbench.backbones import build_backbone
+    from stfbench.methods import Step
+
+    rng = np.random.default_rng(0)
+    scans = [identified_scan(rng, 2000, 0, ignore_share=1.0), identified_scan(rng, 2000, 2000)]  # one all ignore
+    backbone = build_backbone("rangeunet", width=256, channels=8)
+    method = build("mmd", samples=64)
+    alone = method.training_step(Step(backbone, scans[:1], 0, 10, np.random.default_rng(0), torch.device("cpu"), scans))
+    assert float(alone["mmd"].detach()) == 0.0 and all(torch.isfinite(v.detach()) for v in alone.values())
+    both = method.training_step(Step(backbone, scans, 0, 10, np.random.default_rng(0), torch.device("cpu"), scans))
+    assert float(both["mmd"].detach()) > 0  # with labelled points the term is there
 
 
 def test_pcl_pulls_each_point_to_its_class_proxy_and_away_from_other_class_points():
@@ -628,6 +706,11 @@ def test_pcl_pulls_each_point_to_its_class_proxy_and_away_from_other_class_point
     s = 12.0 * 2**-0.5
     by_hand = -np.log(np.exp(s) / (np.exp(s) + np.exp(12.0)))  # positive cos 1/sqrt 2, negative cos 1
     assert float(proxy_contrastive(r, proxies, y, 12.0)) == pytest.approx(by_hand, rel=1e-5)
+    # a second point of the same class is no negative: the loss of the pair is as if each were alone
+    r2, y2 = torch.cat([r, r[:1]]), torch.tensor([0, 1, 0])
+    alone = -np.log(np.exp(s) / (np.exp(s) + np.exp(12.0)))  # class 0's anchors: the class-1 point only
+    both = -np.log(np.exp(s) / (np.exp(s) + 2 * np.exp(12.0)))  # the class-1 anchor: two class-0 points
+    assert float(proxy_contrastive(r2, proxies, y2, 12.0)) == pytest.approx((2 * alone + both) / 3, rel=1e-5)
 
 
 def test_every_comparison_row_names_a_row_the_paper_reports():
@@ -708,6 +791,15 @@ def test_dguil_perturbs_the_student_and_the_teacher_only_inside_its_step():
         assert torch.allclose(t, m * old + (1 - m) * s, atol=1e-6)  # teacher = m teacher + (1 - m) student
     teacher_buffers = dict(method.teacher.named_buffers())
     assert all(torch.equal(teacher_buffers[n], b) for n, b in backbone.named_buffers())  # buffers: copied
+
+
+def test_unimix_pitch_bands_are_equal_slices_of_the_field_of_view():
+    from stfbench_methods.unimix import pitch_bands
+
+    pitches = np.radians([2.0, -10.0, -24.0, 10.0, -40.0])  # 4 bands of 7 degrees from +3 to -25, clamped
+    xyz = np.stack([np.cos(pitches), np.zeros(5), np.sin(pitches)], axis=1) * 20.0
+    assert pitch_bands(xyz, 4).tolist() == [0, 1, 3, 0, 3]
+    assert pitch_bands(xyz, 2).tolist() == [0, 0, 1, 0, 1]
 
 
 def test_unimix_mixes_alternate_pitch_bands_and_pastes_the_bridge_scans_things():

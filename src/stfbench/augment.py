@@ -161,7 +161,8 @@ def pointdr_view(
 ) -> tuple[Scan, float]:
     """PointDR's randomized view (``stfbench_methods.pointdr``: drop, ignored noise points, rotation and
     scale, flips, and the jitter the release meant but never applied) and the share of the scan's points
-    that its drop removed; the view the 2-D baselines MMD and PCL are adapted with, as PointDR did."""
+    that its drop removed; ``stfbench_methods.mmd`` aligns each training scan with it (PointDR's own
+    adaptation of its 2-D baselines is not published)."""
     n_before = len(scan)
     if rng.random() < 0.5:
         scan = random_drop(scan, rng, 0.8, 1.0)
