@@ -184,6 +184,36 @@ def _readme(w: World, text: str) -> Path:
     return path
 
 
+def _empty(path: Path) -> Path:
+    path.write_bytes(b"")
+    return path
+
+
+def _json(w: World, payload) -> Path:
+    path = w.tmp / "bench.json"
+    path.write_text(json.dumps(payload))
+    return path
+
+
+def _damaged_record_where_the_run_writes(w: World) -> None:
+    """``w.run_args()``'s records folder with the run's record truncated, as an interrupted copy leaves it."""
+    shutil.copytree(w.runs, w.tmp / "runs")
+    (record,) = (w.tmp / "runs").rglob("seed0.json")
+    record.write_bytes(record.read_bytes()[:100])
+
+
+def _foreign(w: World) -> Path:
+    """A folder holding someone's own file, no tree stfbench wrote."""
+    out = w.tmp / "mine"
+    out.mkdir()
+    (out / "notes.txt").write_text("mine")
+    return out
+
+
+def _scan(w: World) -> str:
+    return str(_first(w.stf / "val" / "velodyne", "*.bin"))
+
+
 def _torch_file(w: World, payload) -> Path:
     path = w.tmp / "model.pt"
     torch.save(payload, path)
@@ -319,7 +349,8 @@ CASES = [
     # checkpoints
     C("eval of a missing checkpoint", lambda w, m: ["eval", str(w.tmp / "missing.pt")], 2, "missing.pt", "no such checkpoint file"),
     C("eval of a folder", lambda w, m: ["eval", str(w.tmp)], 2, "is a folder"),
-    C("eval of a text file", lambda w, m: ["eval", str(w.record)], 2, "seed0.json", "not a readable stfbench checkpoint"),
+    C("eval of a text file", lambda w, m: ["eval", str(w.record)], 2, "seed0.json", "not a torch file (it starts with b'{"),
+    C("eval of an empty file", lambda w, m: ["eval", str(_empty(w.tmp / "empty.pt"))], 2, "empty.pt", "not a torch file (an empty file"),
     C("eval of a torch list", lambda w, m: ["eval", str(_torch_file(w, [1, 2]))], 2, "model.pt", "not an stfbench checkpoint"),
     C("eval of a dict without keys", lambda w, m: ["eval", str(_torch_file(w, {"format": "stfbench-checkpoint/1"}))], 2, "model.pt", "damaged", "config"),
     C("eval of a checkpoint whose config has no variant", lambda w, m: ["eval", str(_checkpoint_without(w, "config.variant"))], 2, "model.pt", "damaged", "config.variant"),
@@ -340,6 +371,31 @@ CASES = [
     C("a table over no records", lambda w, m: ["table", "compare", "--runs", str(w.tmp), "--preset", "tiny"], 2, "no complete records"),
     C("regress over no records", lambda w, m: ["regress", str(w.tmp)], 2, "no run records"),
     C("viz of a missing scan", lambda w, m: ["viz", str(w.tmp / "x.bin"), "--out", str(w.tmp / "x.png")], 2, "no such scan file"),
+    # found by a new-user pass over the CLI (2026-12-17)
+    C("a truncated record where the run would write", lambda w, m: (_damaged_record_where_the_run_writes(w), w.run_args())[1], 2, "seed0.json", "invalid JSON", "where this run would write", "--force"),
+    C("a truncated record where the run would write: dry run", lambda w, m: (_damaged_record_where_the_run_writes(w), w.run_args("--dry-run"))[1], 2, "seed0.json", "where this run would write"),
+    C("--runs is a file: dry run", lambda w, m: w.run_args("--runs", str(w.record), "--dry-run"), 2, "--runs", "is a file, not a folder"),
+    C("--runs under a file: dry run", lambda w, m: w.run_args("--runs", str(w.record / "sub"), "--dry-run"), 2, "--runs", "cannot create it", "is a file"),
+    C("study --tables is a file: dry run", lambda w, m: ["study", "compare", "--preset", "tiny", "--runs", str(w.tmp / "r"), "--tables", str(w.record / "t"), "--dry-run"], 2, "--tables", "is a file"),
+    C("an infinite parameter", lambda w, m: w.run_args("--method", "perturbation", "--set", "jitter_sigma=inf"), 2, "jitter_sigma", "finite number"),
+    C("NaN where no range is declared", lambda w, m: w.run_args("--method", "lga", "--set", "eta=nan"), 2, "eta", "finite number"),
+    C("--set given twice", lambda w, m: w.run_args("--method", "dropout", "--set", "p=0.1", "--set", "p=0.3"), 2, "--set p", "given twice"),
+    C("a preset with an unknown change", lambda w, m: w.run_args("--preset", "tiny+nope"), 2, "unknown change 'nope'", "plain-ce"),
+    C("table of an unknown preset", lambda w, m: ["table", "compare", "--preset", "nosuch"], 2, "--preset", "unknown preset 'nosuch'"),
+    C("a split a synthetic world does not write", lambda w, m: w.run_args("--target", "synthetic-kitti", "--split", "test", "--dry-run"), 2, "split 'test' (--split)", "train, val"),
+    C("synth --force over a folder it did not write", lambda w, m: ["synth", "semantickitti", str(_foreign(w)), "--scans", "1", "--force"], 2, "mine", "not a tree this command wrote", "even with --force"),
+    C("synth --severity of a weather not written", lambda w, m: ["synth", "semanticstf", str(w.tmp / "t"), "--scans", "1", "--weathers", "rain", "--severity", "snow=1"], 2, "--severity snow", "not among --weathers"),
+    C("viz --extent nan", lambda w, m: ["viz", _scan(w), "--out", str(w.tmp / "v.png"), "--extent", "nan"], 2, "--extent", "finite number above 0"),
+    C("viz to a format that is no picture", lambda w, m: ["viz", _scan(w), "--out", str(w.tmp / "v.txt")], 2, "v.txt", "cannot write a picture as .txt"),
+    C("viz into a file", lambda w, m: ["viz", _scan(w), "--out", str(w.record / "v.png")], 2, "seed0.json is a file, not a folder"),
+    C("bench-report of a JSON without a list", lambda w, m: ["bench-report", str(_json(w, {"benchmarks": 5})), "--out", str(w.tmp / "b.md")], 2, "bench.json", "no 'benchmarks' list"),
+    C("bench-report of an entry without stats", lambda w, m: ["bench-report", str(_json(w, {"benchmarks": [{"name": "x"}]})), "--out", str(w.tmp / "b.md")], 2, "bench.json", "benchmark 0"),
+    C("data check of a file", lambda w, m: ["data", "check", str(w.record), "--format", "semanticstf"], 2, "seed0.json", "is a file, not a dataset folder"),
+    C("table --runs is a file", lambda w, m: ["table", "compare", "--runs", str(w.record)], 2, "--runs", "is a file, not a folder"),
+    C("regress of a file", lambda w, m: ["regress", str(w.record)], 2, "records", "is a file, not a folder"),
+    C("corrupt of a missing ROOT", lambda w, m: ["corrupt", str(w.tmp / "none"), str(w.tmp / "out")], 2, "ROOT", "no such dataset folder"),
+    C("a plug-in path that is a folder", lambda w, m: (m.setenv("STFBENCH_PLUGINS", str(w.tmp)), ["methods"])[1], 2, "STFBENCH_PLUGINS", "not a .py file"),
+    C("a table over no records names the command that makes them", lambda w, m: ["table", "ablation", "--runs", str(w.tmp), "--preset", "tiny"], 2, "stfbench study ablation --preset tiny --runs "),
 ]  # fmt: skip
 
 
@@ -364,6 +420,25 @@ def test_bad_input_gets_one_clear_message(case: Case, world: World, tmp_path, mo
 
 def test_there_are_at_least_forty_cases():
     assert len(CASES) >= 40 and len({c.name for c in CASES}) == len(CASES)
+
+
+def test_synth_force_leaves_a_folder_it_did_not_write_as_it_was(world, tmp_path, capsys):
+    world.tmp = tmp_path
+    out = _foreign(world)
+    assert main(["synth", "semantickitti", str(out), "--scans", "1", "--force"]) == 2
+    assert [p.name for p in out.iterdir()] == ["notes.txt"] and (out / "notes.txt").read_text() == "mine"
+    written = tmp_path / "mine-synth"
+    assert main(["synth", "semantickitti", str(written), "--scans", "1"]) == 0
+    assert main(["synth", "semantickitti", str(written), "--scans", "1", "--force"]) == 0  # its own tree: replaced
+
+
+def test_commands_without_skip_unreadable_never_suggest_it(world, tmp_path, capsys):
+    world.tmp = tmp_path
+    runs = _record(world, '{"format": "stfb')
+    code = main(["robustness", "--runs", str(runs), "--preset", "tiny", "--checkpoints", str(tmp_path / "ck"),
+                 "--out", str(tmp_path / "rob")])  # fmt: skip
+    err = capsys.readouterr().err
+    assert code == 2 and "seed1.json" in err and "--skip-unreadable" not in err and "--force" in err
 
 
 def test_a_malicious_checkpoint_never_runs(world, tmp_path, capsys):

@@ -389,7 +389,7 @@ def test_a_dry_run_says_what_would_be_reused_resumed_and_run_with_estimates_and_
     (tmp_path / "ck" / f"{planned[1].job.hash}.pt").write_bytes(b"not a checkpoint")
     assert main(argv) == 1  # the run would stop at that checkpoint: the dry run says so, and fails
     out = capsys.readouterr().out
-    assert "fail   source_only seed 1:" in out and "not a readable stfbench checkpoint" in out and "1 would fail" in out
+    assert "fail   source_only seed 1:" in out and "not a torch file" in out and "1 would fail" in out
 
 
 def test_a_dry_runs_total_counts_a_shared_run_once_and_each_request_at_least_its_longest_run():

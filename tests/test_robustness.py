@@ -296,11 +296,11 @@ def test_missing_checkpoints_or_runs_are_one_line_naming_what_to_do(study, capsy
     assert main(["corrupt", str(root / "a"), str(root / "b"), str(root / "c")]) == 2
     assert "corrupt takes [ROOT] OUT, got 3 paths" in capsys.readouterr().err
     assert main(["corrupt", str(root / "nowhere"), str(root / "c")]) == 2
-    assert "is not a folder" in capsys.readouterr().err
+    assert "no such dataset folder" in capsys.readouterr().err
     assert main(["corrupt", str(root / "results"), str(root), "--force"]) == 2  # OUT holding the dataset
     assert "holds the dataset ROOT" in capsys.readouterr().err and (root / "results").is_dir()
     assert main(["corrupt", str(root / "results"), "--preset", "tiny", "--force"]) == 2  # not a corrupted tree
-    assert "is not a corrupted tree (no corruptions.json); refusing to replace it" in capsys.readouterr().err
+    assert "is not a tree this command wrote (no corruptions.json); refusing to replace it" in capsys.readouterr().err
 
 
 def test_corrupt_writes_a_real_semantickitti_val_split_level_by_level(kitti_tiny, tmp_path, capsys):

@@ -87,15 +87,20 @@ def test_an_interrupted_run_leaves_nothing(tmp_path):
     assert list(tmp_path.iterdir()) == []
 
 
-def test_non_empty_output_is_refused_unless_forced(tmp_path):
+def test_non_empty_output_is_refused_and_force_replaces_only_a_tree_synth_wrote(tmp_path):
     out = tmp_path / "k"
     out.mkdir()
     (out / "notes.txt").write_text("mine")
     with pytest.raises(StfbenchError, match="not empty.*--force"):
         write_semantickitti(out, 1)
-    assert (out / "notes.txt").exists()
-    write_semantickitti(out, 1, force=True)
-    assert not (out / "notes.txt").exists() and (out / "sequences/00/velodyne/000000.bin").exists()
+    with pytest.raises(StfbenchError, match="not a tree this command wrote .no .stfbench-synthetic.*even with --force"):
+        write_semantickitti(out, 1, force=True)  # someone's folder (or a dataset): never deleted
+    assert [p.name for p in out.iterdir()] == ["notes.txt"]
+    (out / "notes.txt").unlink()
+    write_semantickitti(out, 1)
+    first = (out / "sequences/00/velodyne/000000.bin").read_bytes()
+    write_semantickitti(out, 1, seed=1, force=True)  # a tree synth wrote: replaced
+    assert (out / ".stfbench-synthetic").is_file() and (out / "sequences/00/velodyne/000000.bin").read_bytes() != first
     assert [p.name for p in tmp_path.iterdir()] == ["k"]  # no temporary folders left
 
 

@@ -22,8 +22,16 @@ def load(path: Path) -> dict[str, Any]:
         data = json.loads(Path(path).read_text())
     except (OSError, ValueError) as err:
         raise StfbenchError(f"{path}: not a pytest-benchmark JSON file ({err})") from None
-    if "benchmarks" not in data:
+    benchmarks = data.get("benchmarks") if isinstance(data, dict) else None
+    if not isinstance(benchmarks, list):
         raise StfbenchError(f"{path}: no 'benchmarks' list; write it with pytest --benchmark-json")
+    for k, b in enumerate(benchmarks):
+        stats = b.get("stats") if isinstance(b, dict) else None
+        if not (isinstance(b, dict) and isinstance(b.get("name"), str) and isinstance(stats, dict)
+                and all(isinstance(stats.get(key), (int, float)) for key in ("mean", "min"))
+                and isinstance(b.get("extra_info", {}), dict)):  # fmt: skip
+            raise StfbenchError(f"{path}: benchmark {k} is not a pytest-benchmark entry (a name, and stats with "
+                                "a mean and a min)")  # fmt: skip
     return data
 
 

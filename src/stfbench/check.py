@@ -75,7 +75,7 @@ def check_tree(
     root = Path(root)
     DATASETS.get(fmt)  # an unknown format is an error naming the valid ones
     if not root.is_dir():
-        raise StfbenchError(f"{root}: no such directory")
+        raise StfbenchError(f"{root}: {'is a file, not a dataset folder' if root.exists() else 'no such directory'}")
     if jobs < 1:
         raise StfbenchError(f"jobs {jobs}: expected an integer >= 1")
     problems: dict[str, DataError] = {}  # keyed by message: a shared folder's problem is reported once

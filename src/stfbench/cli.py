@@ -7,6 +7,7 @@ Every :class:`~stfbench.errors.StfbenchError` becomes one ``stfbench: error: ...
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 from collections.abc import Sequence
@@ -35,6 +36,39 @@ def _count(low: int):
 
 
 SEED, POSITIVE = _count(0), _count(1)
+
+
+def DISTANCE(text: str) -> float:  # noqa: N802 (an argparse type, named as the others)
+    """An argparse type: a finite number above 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not math.isfinite(value) or value <= 0:
+        raise argparse.ArgumentTypeError(f"{text} is not a finite number above 0")
+    return value
+
+
+DISTANCE.__name__ = "number > 0"
+
+
+def FOLDER(text: str) -> str:  # noqa: N802 (an argparse type, named as the others)
+    """An argparse type: a folder's path, refused at once where a file stands there."""
+    from pathlib import Path
+
+    if Path(text).exists() and not Path(text).is_dir():
+        raise argparse.ArgumentTypeError(f"{text} is a file, not a folder")
+    return text
+
+
+def PRESET(text: str) -> str:  # noqa: N802 (an argparse type, named as the others)
+    """An argparse type: the name of a preset (registered, or ``BASE+CHANGE``), checked before any work."""
+    from .engine.presets import get_preset
+
+    try:
+        return get_preset(text).name
+    except StfbenchError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
 
 
 def _data_check(args: argparse.Namespace) -> int:
@@ -82,6 +116,10 @@ def _synth(args: argparse.Namespace) -> int:
     if args.domain == "semanticstf":
         kwargs["weathers"] = [w.strip() for w in args.weathers.split(",") if w.strip()]
         kwargs["severity"] = _severities(args.severity)
+        unused = [w for w in kwargs["severity"] if w not in kwargs["weathers"]]
+        if unused:
+            raise StfbenchError(f"--severity {unused[0]}=...: {unused[0]} is not among --weathers "
+                                f"({', '.join(kwargs['weathers'])}), so it would set nothing")  # fmt: skip
     out = WRITERS[args.domain](args.out, args.scans, args.seed, **kwargs)
     print(f"wrote {args.scans} {args.domain} scans to {out}")
     return 0
@@ -210,10 +248,17 @@ def _study(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from .engine.run import run
+    from .formats import output_folder
     from .studies import needed, requests
     from .tables import build, render, write_all
 
     studies, names = needed([args.name])
+    tables_dir = output_folder("--tables", args.tables or f"results/tables/{args.preset}", not args.dry_run)
+    figures_dir = (
+        None
+        if args.no_figures
+        else output_folder("--figures", args.figures or f"results/figures/{args.preset}", not args.dry_run)
+    )
     if args.dry_run:
         from .engine.run import preview
         from .records import RunCosts
@@ -230,12 +275,12 @@ def _study(args: argparse.Namespace) -> int:
     tables = {name: build(name, Path(args.runs), args.preset, args.protocol, skip_unreadable=args.skip_unreadable)
               for name in names}  # fmt: skip
     for name, group in tables.items():
-        for path in write_all(name, group, Path(args.tables or f"results/tables/{args.preset}")):
+        for path in write_all(name, group, tables_dir):
             print(f"wrote {path}")
-    if not args.no_figures:
+    if figures_dir is not None:
         from .figures import study_figures
 
-        for path in study_figures(tables, Path(args.figures or f"results/figures/{args.preset}")):
+        for path in study_figures(tables, figures_dir):
             print(f"wrote {path}")
     for table in (t for group in tables.values() for t in group):  # the measured block; the files hold all
         print()
@@ -350,6 +395,10 @@ def _corrupt(args: argparse.Namespace) -> int:
     if len(args.paths) > 2:
         raise StfbenchError(f"corrupt takes [ROOT] OUT, got {len(args.paths)} paths: {' '.join(args.paths)}")
     *root, out = args.paths
+    if root and not Path(root[0]).is_dir():
+        raise StfbenchError(
+            f"ROOT {root[0]}: {'is a file, not' if Path(root[0]).exists() else 'no such'} dataset folder"
+        )
     if root and Path(root[0]).resolve().is_relative_to(Path(out).resolve()):
         raise StfbenchError(f"OUT {out}: holds the dataset ROOT {root[0]}; give a folder outside it")
     source = f"{args.format}:{root[0]}" if root else "synthetic-kitti"
@@ -376,7 +425,7 @@ def _robustness(args: argparse.Namespace) -> int:
 
     check_device(args.device)  # before a default tree is written (minutes)
     study = STUDIES["compare"]
-    runs, _, _ = load_runs(study, Path(args.runs), args.preset)
+    runs, _, _ = load_runs(study, Path(args.runs), args.preset, offer_skip=False)
     seeds = set(args.seeds)
     chosen = [(r.label, rec) for r in runs for k, rec in sorted(r.records.items()) if k in seeds]
     if not any(label == study.baseline for label, _ in chosen):
@@ -426,8 +475,14 @@ def _table(args: argparse.Namespace) -> int:
     if args.name == "robustness":
         from .tables import robustness as table
 
-        t = table.build(Path(args.robustness or "results/robustness"), args.preset, args.tree or "synthetic-kitti-c",
-                        args.protocol, seeds=args.seeds, runs_dir=Path(args.runs))  # fmt: skip
+        tree = args.tree or "synthetic-kitti-c"
+        if "/" in tree or Path(tree).is_dir():  # a tree's folder, as `stfbench robustness --tree` takes it
+            from .corruptions import open_tree
+            from .robustness import tree_name
+
+            tree = tree_name(open_tree(tree))
+        t = table.build(Path(args.robustness or "results/robustness"), args.preset, tree, args.protocol,
+                        seeds=args.seeds, runs_dir=Path(args.runs))  # fmt: skip
         written = table.write_all(t, Path(args.out)) if args.out else []
         measured, text = table.markdown(t), lambda fmt: table.render(t, fmt)
     else:
@@ -601,14 +656,14 @@ def build_parser() -> argparse.ArgumentParser:
     viz.add_argument("--labels", help="its .label file (default: ../labels/<stem>.label if present)")
     viz.add_argument("--format", choices=sorted(DATASETS), help="default: semanticstf inside a SemanticSTF tree")
     viz.add_argument("--out", required=True, help="PNG file to write")
-    viz.add_argument("--extent", type=float, default=40.0, help="half-width of the bird's-eye view, m")
+    viz.add_argument("--extent", type=DISTANCE, default=40.0, help="half-width of the bird's-eye view, m")
     viz.set_defaults(func=_viz)
 
     run = commands.add_parser("run", help="train and evaluate methods over seeds; writes one record per run")
     run.add_argument("--method", nargs="+", default=["all"], help="method names, or all (default)")
     run.add_argument("--set", action="append", default=[], metavar="NAME=VALUE", help="a method parameter")
     run.add_argument("--seeds", nargs="+", type=SEED, default=[0, 1, 2])
-    run.add_argument("--preset", default="quick", help="ci, quick, cpu or paper (default quick)")
+    run.add_argument("--preset", type=PRESET, default="quick", help="ci, quick, cpu or paper (default quick)")
     from .engine.data import kinds
 
     specs = ", ".join(k if synthetic else f"{k}:PATH" for k, (_, synthetic) in kinds().items())
@@ -620,8 +675,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--jobs", type=POSITIVE, default=1, help="runs in parallel (separate processes, one thread each)")
     run.add_argument("--threads", type=POSITIVE, default=1,
                      help="torch threads per run (recorded; results depend on it)")  # fmt: skip
-    run.add_argument("--runs", default="results/runs", help="records folder (default results/runs)")
-    run.add_argument("--checkpoints", default=".stfbench/checkpoints", help="checkpoint folder")
+    run.add_argument("--runs", type=FOLDER, default="results/runs", help="records folder (default results/runs)")
+    run.add_argument("--checkpoints", type=FOLDER, default=".stfbench/checkpoints", help="checkpoint folder")
     run.add_argument("--force", action="store_true", help="rerun even where a complete record exists")
     run.add_argument("--dry-run", action="store_true", help=DRY_RUN)
     run.set_defaults(func=_run)
@@ -642,13 +697,13 @@ def build_parser() -> argparse.ArgumentParser:
     study = commands.add_parser("study", help="run the runs a table needs (reusing complete records), then write it")
     study.add_argument("name", choices=(*TABLES, "all"),
                        help="compare (with weather), ablation, synlidar, bridge or all")  # fmt: skip
-    study.add_argument("--preset", default="cpu", help="schedule (default cpu, the committed study)")
+    study.add_argument("--preset", type=PRESET, default="cpu", help="schedule (default cpu, the committed study)")
     study.add_argument("--seeds", nargs="+", type=SEED,
                        help="default: the committed study's (compare 0-4; ablation, synlidar, bridge 0-2)")  # fmt: skip
     study.add_argument("--jobs", type=POSITIVE, default=2, help="runs in parallel (default 2)")
-    study.add_argument("--runs", default="results/runs", help="records folder (default results/runs)")
-    study.add_argument("--tables", help="where the tables go (default results/tables/PRESET)")
-    study.add_argument("--figures", help="where the figures go (default results/figures/PRESET)")
+    study.add_argument("--runs", type=FOLDER, default="results/runs", help="records folder (default results/runs)")
+    study.add_argument("--tables", type=FOLDER, help="where the tables go (default results/tables/PRESET)")
+    study.add_argument("--figures", type=FOLDER, help="where the figures go (default results/figures/PRESET)")
     study.add_argument("--no-figures", action="store_true", help="write the tables only")
     study.add_argument("--protocol", default="semantickitti", choices=("semantickitti", "mmdet3d", "pointdr"))
     study.add_argument("--force", action="store_true", help="rerun even where a complete record exists")
@@ -665,7 +720,7 @@ def build_parser() -> argparse.ArgumentParser:
     corrupt.add_argument("paths", nargs="+", metavar="[ROOT] OUT", help=paths_help)
     corrupt.add_argument("--format", default="semantickitti", choices=("semantickitti",),
                          help="ROOT's format (the tree is written in SemanticKITTI's raw ids)")  # fmt: skip
-    corrupt.add_argument("--preset", default="cpu", help="whose held-out synthetic scans (default cpu)")
+    corrupt.add_argument("--preset", type=PRESET, default="cpu", help="whose held-out synthetic scans (default cpu)")
     corrupt.add_argument("--scans", type=POSITIVE, help="this many scans, evenly spaced (default all)")
     corrupt.add_argument("--seed", type=SEED, default=0, help="random seed (default 0)")
     corrupt.add_argument("--corruptions", help="comma-separated (default: all eight)")
@@ -676,14 +731,18 @@ def build_parser() -> argparse.ArgumentParser:
 
     rob = commands.add_parser("robustness", help="evaluate the compare study's saved models on a corrupted tree, "
                               "then write the robustness table (mCE, mRR) and its heat map")  # fmt: skip
-    rob.add_argument("--tree", help="a tree from `stfbench corrupt` (default: the preset's synthetic one, cached)")
-    rob.add_argument("--preset", default="cpu", help="whose runs (default cpu)")
+    rob.add_argument(
+        "--tree", type=FOLDER, help="a tree from `stfbench corrupt` (default: the preset's synthetic one, cached)"
+    )
+    rob.add_argument("--preset", type=PRESET, default="cpu", help="whose runs (default cpu)")
     rob.add_argument("--seeds", nargs="+", type=SEED, default=[0, 1, 2], help="default 0 1 2")
-    rob.add_argument("--runs", default="results/runs", help="run records folder (default results/runs)")
-    rob.add_argument("--checkpoints", default=".stfbench/checkpoints", help="checkpoint folder")
-    rob.add_argument("--out", default="results/robustness", help="robustness records (default results/robustness)")
-    rob.add_argument("--tables", help="where the table goes (default results/tables/PRESET)")
-    rob.add_argument("--figures", help="where the heat map goes (default results/figures/PRESET)")
+    rob.add_argument("--runs", type=FOLDER, default="results/runs", help="run records folder (default results/runs)")
+    rob.add_argument("--checkpoints", type=FOLDER, default=".stfbench/checkpoints", help="checkpoint folder")
+    rob.add_argument(
+        "--out", type=FOLDER, default="results/robustness", help="robustness records (default results/robustness)"
+    )
+    rob.add_argument("--tables", type=FOLDER, help="where the table goes (default results/tables/PRESET)")
+    rob.add_argument("--figures", type=FOLDER, help="where the heat map goes (default results/figures/PRESET)")
     rob.add_argument("--no-figures", action="store_true", help="write the table only")
     rob.add_argument("--device", default="cpu", help="cpu or cuda[:N]")
     rob.add_argument("--threads", type=POSITIVE, default=1)
@@ -694,15 +753,21 @@ def build_parser() -> argparse.ArgumentParser:
     table = commands.add_parser("table", help="a table in the paper's layout from run records (runs nothing)")
     table.add_argument("name", choices=(*TABLES, "robustness"),
                        help="compare, weather, ablation, synlidar, bridge, robustness")  # fmt: skip
-    table.add_argument("--robustness", help="table robustness: its records (default results/robustness)")
-    table.add_argument("--tree", help="table robustness: whose records (default: the synthetic synthetic-kitti-c)")
+    table.add_argument("--robustness", type=FOLDER, help="table robustness: its records (default results/robustness)")
+    table.add_argument(
+        "--tree", help="table robustness: the tree's name or folder (default: the synthetic synthetic-kitti-c)"
+    )
     table.add_argument("--seeds", nargs="+", type=SEED, help="table robustness: these seeds (default: the baseline's)")
-    table.add_argument("--runs", default="results/runs", help="records folder (default results/runs)")
-    table.add_argument("--preset", default="cpu", help="whose records (default cpu)")
+    table.add_argument("--runs", type=FOLDER, default="results/runs", help="records folder (default results/runs)")
+    table.add_argument("--preset", type=PRESET, default="cpu", help="whose records (default cpu)")
     table.add_argument("--protocol", default="semantickitti", choices=("semantickitti", "mmdet3d", "pointdr"))
     table.add_argument("--format", default="markdown", choices=FORMATS, help="printed format (default markdown)")
-    table.add_argument("--out", metavar="DIR", help="write NAME.md, .tex, .csv and .json there instead of printing")
-    table.add_argument("--figures", metavar="DIR", help="also draw the table's figures there (as `study` does)")
+    table.add_argument(
+        "--out", type=FOLDER, metavar="DIR", help="write NAME.md, .tex, .csv and .json there instead of printing"
+    )
+    table.add_argument(
+        "--figures", type=FOLDER, metavar="DIR", help="also draw the table's figures there (as `study` does)"
+    )
     table.add_argument("--readme", metavar="FILE", help="also put the measured table (no paper rows) in FILE's block "
                        "for NAME, between its two marker lines (see stfbench.tables.readme)")  # fmt: skip
     table.add_argument("--skip-unreadable", action="store_true", help=skip_help)
@@ -710,14 +775,14 @@ def build_parser() -> argparse.ArgumentParser:
 
     qual = commands.add_parser("qualitative", help="Figure 5: one street in each weather; truth, source-only, lga")
     qual.add_argument("--out", default="results/figures/qualitative.png", help="PNG file")
-    qual.add_argument("--runs", default="results/runs", help="records folder (default results/runs)")
-    qual.add_argument("--preset", default="cpu", help="whose models (default cpu)")
+    qual.add_argument("--runs", type=FOLDER, default="results/runs", help="records folder (default results/runs)")
+    qual.add_argument("--preset", type=PRESET, default="cpu", help="whose models (default cpu)")
     qual.add_argument("--seed", type=SEED, default=0, help="the models of this seed (default 0)")
     qual.add_argument("--street", type=SEED, default=0, help="which synthetic street (default 0)")
     qual.set_defaults(func=_qualitative)
 
     regress = commands.add_parser("regress", help="rerun the committed regression records and compare every metric")
-    regress.add_argument("records", nargs="?", default="results/regress", help="default results/regress")
+    regress.add_argument("records", type=FOLDER, nargs="?", default="results/regress", help="default results/regress")
     regress.add_argument("--update", nargs="*", metavar="METHOD",
                          help="rewrite the records of these methods (none named: every registered method)")  # fmt: skip
     regress.add_argument("--jobs", type=POSITIVE, default=2, help="runs in parallel (default 2)")
@@ -727,12 +792,12 @@ def build_parser() -> argparse.ArgumentParser:
     recipe_commands = recipe.add_subparsers(dest="recipe_command", required=True, metavar="SUBCOMMAND")
     measure = recipe_commands.add_parser("measure", help="train and evaluate candidates (finished ones are kept)")
     measure.add_argument("candidates", nargs="*", help="candidate names (default: all)")
-    measure.add_argument("--out", default="results/recipe", help="folder of the measurements")
+    measure.add_argument("--out", type=FOLDER, default="results/recipe", help="folder of the measurements")
     measure.add_argument("--seed", type=SEED, default=0)
     measure.add_argument("--every", type=POSITIVE, default=200, help="evaluate the weights every N iterations")
     measure.set_defaults(func=_recipe_measure)
     rep = recipe_commands.add_parser("report", help="results/recipe.md and its figure from the measurements")
-    rep.add_argument("--out", default="results/recipe", help="folder of the measurements")
+    rep.add_argument("--out", type=FOLDER, default="results/recipe", help="folder of the measurements")
     rep.add_argument("--markdown", default="results/recipe.md")
     rep.add_argument("--figure", default="results/recipe.png")
     rep.set_defaults(func=_recipe_report)

@@ -9,6 +9,7 @@ message, and describes the parameters for ``stfbench methods`` / ``stfbench back
 from __future__ import annotations
 
 import dataclasses
+import math
 import types
 import typing
 from collections.abc import Iterable, Mapping
@@ -74,6 +75,10 @@ def parse_sets(items: Iterable[str]) -> dict[str, str]:
         name, sep, value = item.partition("=")
         if not sep or not name.strip():
             raise StfbenchError(f"--set {item!r}: expected NAME=VALUE")
+        if name.strip() in out and out[name.strip()] != value.strip():
+            raise StfbenchError(
+                f"--set {name.strip()}: given twice ({out[name.strip()]} and {value.strip()}); give it once"
+            )
         out[name.strip()] = value.strip()
     return out
 
@@ -112,9 +117,12 @@ def _convert(value: Any, hint: Any, where: str) -> Any:
         try:
             if isinstance(value, bool):
                 raise ValueError
-            return float(value)
+            number = float(value)
         except (TypeError, ValueError):
             raise StfbenchError(f"{where}: expected a number, got {value!r}") from None
+        if not math.isfinite(number):  # no parameter means anything at inf or NaN
+            raise StfbenchError(f"{where}: expected a finite number, got {value!r}")
+        return number
     if hint is str:
         return str(value)
     if origin is tuple:

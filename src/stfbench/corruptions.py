@@ -284,13 +284,10 @@ def write_tree(
     if not len(scans):
         raise StfbenchError("no scans to corrupt")
     out = Path(out)
-    if force and out.is_dir() and any(out.iterdir()) and not (out / MANIFEST).is_file():
-        raise StfbenchError(f"{out}: holds files but is not a corrupted tree (no {MANIFEST}); refusing to replace "
-                            "it even with --force: give an empty or new folder")  # fmt: skip
     levels = [(c, severity) for c in names for severity in severities]
     total, done = len(scans), 0
     ids = []
-    with AtomicTree(out, force) as tmp:
+    with AtomicTree(out, force, owner=MANIFEST) as tmp:
         for k in range(len(scans)):
             scan = scans[k]
             if scan.raw_labels is None:

@@ -140,7 +140,7 @@ def study_checkpoints(runs_dir: Path, preset: str, seed: int, labels: Sequence[s
     from .studies import STUDIES
     from .tables import load_runs
 
-    runs, _, _ = load_runs(STUDIES["compare"], runs_dir, preset)
+    runs, _, _ = load_runs(STUDIES["compare"], runs_dir, preset, offer_skip=False)
     by_label = {r.label: r for r in runs}
     out = []
     for label in labels:

@@ -143,11 +143,36 @@ def write_bytes_atomic(path: Path, data: bytes) -> None:
     except OSError as err:
         if tmp is not None:
             Path(tmp).unlink(missing_ok=True)
-        raise StfbenchError(f"cannot write {path}: {err.strerror or err}; what it held before is kept") from None
+        blocker = next((p for p in path.absolute().parents if p.exists() and not p.is_dir()), None)
+        why = f"{blocker} is a file, not a folder" if blocker is not None else (err.strerror or str(err))
+        raise StfbenchError(f"cannot write {path}: {why}; what it held before is kept") from None
     except BaseException:
         if tmp is not None:
             Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def output_folder(flag: str, folder: Path | str, create: bool = True) -> Path:
+    """``folder`` (given as ``flag``) as a folder this process can write into: created, or where ``create``
+    is false (a dry run), only checked (no file in the way, the nearest existing folder writable); else an
+    error naming the flag, the path and what is in the way. Checked before any work that would write there."""
+    from .errors import StfbenchError
+
+    folder = Path(folder)
+    if folder.exists() and not folder.is_dir():
+        raise StfbenchError(f"{flag} {folder}: is a file, not a folder")
+    if create:
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+        except OSError as err:
+            raise StfbenchError(f"{flag} {folder}: cannot create it ({err.strerror or err})") from None
+        return folder
+    existing = next(p for p in (folder, *folder.absolute().parents) if p.exists())
+    if not existing.is_dir():
+        raise StfbenchError(f"{flag} {folder}: cannot create it ({existing} is a file)")
+    if not os.access(existing, os.W_OK | os.X_OK):
+        raise StfbenchError(f"{flag} {folder}: cannot create it ({existing} is not writable)")
+    return folder
 
 
 def remove_stale_temporaries(path: Path) -> list[Path]:
@@ -174,16 +199,24 @@ def encode_kitti_label(raw: np.ndarray, instance: np.ndarray | None) -> np.ndarr
 
 class AtomicTree:
     """A folder tree being written to a temporary folder beside ``out``, renamed into place on success (an
-    interrupted write leaves nothing); an ``out`` that holds files is refused unless ``force``."""
+    interrupted write leaves nothing); an ``out`` that holds files is refused unless ``force``, and even
+    then unless it holds the file ``owner`` that marks a tree of this kind's writer (so ``--force``
+    replaces what stfbench wrote there, never a dataset or anyone's other files)."""
 
-    def __init__(self, out: str | Path, force: bool):
+    def __init__(self, out: str | Path, force: bool, owner: str):
         from .errors import StfbenchError
 
         self.out = Path(out)
         if self.out.exists() and not self.out.is_dir():
             raise StfbenchError(f"{self.out}: exists and is not a folder")
-        if self.out.is_dir() and any(self.out.iterdir()) and not force:
-            raise StfbenchError(f"{self.out}: folder is not empty (pass --force to replace it)")
+        if self.out.is_dir() and any(self.out.iterdir()):
+            if not force:
+                raise StfbenchError(f"{self.out}: folder is not empty (pass --force to replace it)")
+            if not (self.out / owner).is_file():
+                raise StfbenchError(
+                    f"{self.out}: holds files but is not a tree this command wrote (no {owner}); refusing to replace "
+                    "it even with --force: give an empty or new folder"
+                )
         try:
             self.out.parent.mkdir(parents=True, exist_ok=True)
             self.tmp = Path(tempfile.mkdtemp(prefix=f".{self.out.name}.", suffix=".partial", dir=self.out.parent))

@@ -132,6 +132,9 @@ def load_plugins() -> None:
         try:
             if name.endswith(".py"):
                 _import_file(Path(name))
+            elif "/" in name or os.sep in name:
+                raise StfbenchError(f"{ENV}: {name} is a path but not a .py file; name a module (importable "
+                                    "from PYTHONPATH) or a plug-in's .py file")  # fmt: skip
             else:
                 importlib.import_module(name)
         except StfbenchError:

@@ -121,8 +121,13 @@ def _save(fig, out: str | Path, plt) -> Path:
 
     out = Path(out)
     buf = io.BytesIO()
+    kind = out.suffix.lstrip(".").lower() or "png"
+    supported = fig.canvas.get_supported_filetypes()
+    if kind not in supported:
+        plt.close(fig)
+        raise StfbenchError(f"{out}: cannot write a picture as .{kind}; name it .png, or one of {', '.join(supported)}")
     try:
-        fig.savefig(buf, format=out.suffix.lstrip(".") or "png", facecolor="white")
+        fig.savefig(buf, format=kind, facecolor="white")
     finally:
         plt.close(fig)
     write_bytes_atomic(out, buf.getvalue())

@@ -179,6 +179,8 @@ def get_preset(name: str) -> Preset:
     record's preset, ``cpu+plain-ce``, is also a ``--preset`` that remakes it)."""
     base, plus, change = name.partition("+")
     if plus and name not in PRESETS:
+        if not base:
+            raise StfbenchError(f"preset {name!r}: no preset before the '+'; valid: {', '.join(PRESETS)}")
         if change not in CHANGES:
             raise StfbenchError(
                 f"preset {name!r}: unknown change {change!r} after the '+'; valid: {', '.join(CHANGES)}"

@@ -12,7 +12,7 @@ from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import torch
 
@@ -20,7 +20,7 @@ from .. import __version__
 from ..backbones import get_backbone
 from ..config import as_dict, coerce
 from ..errors import StfbenchError
-from ..formats import remove_stale_temporaries
+from ..formats import output_folder, remove_stale_temporaries
 from ..methods import METHODS, get_method, key_params, method_params, source_digest, variant_name
 from ..records import (
     FORMAT,
@@ -29,8 +29,8 @@ from ..records import (
     config_differences,
     config_hash,
     environment,
-    load_record,
     metrics,
+    read_record,
     record_path,
     run_seconds,
     step_statistics,
@@ -140,12 +140,15 @@ def execute(
     with RecordLock(job.record), RecordLock(job.checkpoint):  # runs into other --runs share the checkpoint
         for stale in (job.record, job.checkpoint):  # left by a write that was killed half-way
             remove_stale_temporaries(stale)
-        existing, differs = _standing(job, request.force)  # written by another process since the plan?
-        if existing is not None:
-            return existing
-        if differs is not None:
+        standing = _standing(job, request.force)  # written by another process since the plan?
+        if standing.record is not None:
+            return standing.record
+        if standing.differences is not None:
+            differs = ", ".join(standing.differences[:4])
             raise StfbenchError(f"{job.record}: another process wrote a complete record of another configuration "
-                                f"meanwhile ({', '.join(differs[:4])}); pass --force to replace it")  # fmt: skip
+                                f"meanwhile ({differs}); pass --force to replace it")  # fmt: skip
+        if standing.damage is not None:
+            raise StfbenchError(f"{standing.damage}: written meanwhile by another process; pass --force to replace it")
         return _execute(job, request, world, progress)
 
 
@@ -263,42 +266,57 @@ def _worker(job: Job, request: Request) -> dict[str, Any]:
         raise _failure(err) from None
 
 
-def _folders(request: Request) -> None:
-    """``--runs`` and ``--checkpoints`` must be folders this process can write, found before training."""
+def _folders(request: Request, create: bool = True) -> None:
+    """``--runs`` and ``--checkpoints`` must be folders this process can write, found before training
+    (a dry run only checks them: :func:`~stfbench.formats.output_folder`)."""
     for flag, folder in (("--runs", request.runs_dir), ("--checkpoints", request.checkpoints)):
-        folder = Path(folder)
-        if folder.exists() and not folder.is_dir():
-            raise StfbenchError(f"{flag} {folder}: is a file, not a folder")
-        try:
-            folder.mkdir(parents=True, exist_ok=True)
-        except OSError as err:
-            raise StfbenchError(f"{flag} {folder}: cannot create it ({err.strerror or err})") from None
+        output_folder(flag, folder, create)
 
 
-def _standing(job: Job, force: bool) -> tuple[dict[str, Any] | None, list[str] | None]:
-    """What stands at a job's record path: ``(record, None)`` a complete record to reuse; ``(None,
-    differences)`` a complete record of another configuration, never replaced without ``force``;
-    ``(None, None)`` nothing complete (or ``force``): run it."""
-    existing = None if force else load_record(job.record)
-    if existing is None:
-        return None, None
+class Standing(NamedTuple):
+    """What stands at a job's record path: a complete ``record`` to reuse; or ``differences``, a complete
+    record of another configuration; or ``damage``, a file that is no complete record (stfbench writes
+    records whole, so it was edited, truncated or merged by hand); or nothing (all None): run it. The
+    last two are never replaced without ``--force``."""
+
+    record: dict[str, Any] | None = None
+    differences: list[str] | None = None
+    damage: str | None = None
+
+
+def _standing(job: Job, force: bool) -> Standing:
+    if force or not job.record.exists():
+        return Standing()
+    try:
+        existing = read_record(job.record)
+    except StfbenchError as err:
+        return Standing(damage=str(err))
     if existing.get("config_hash") == job.hash:
-        return existing, None
-    return None, config_differences(existing.get("config", {}), job.config) or ["config hash"]
+        return Standing(record=existing)
+    return Standing(differences=config_differences(existing.get("config", {}), job.config) or ["config hash"])
 
 
 def _plan(request: Request, jobs: list[Job]) -> tuple[list[Job], list[tuple[Job, dict[str, Any]]]]:
-    """Jobs to run, and complete records to reuse. A complete record of *another* configuration at a
-    job's path is never replaced without ``--force``: the whole request is refused, naming what differs."""
-    todo, reuse, conflicts = [], [], []
+    """Jobs to run, and complete records to reuse. A complete record of *another* configuration, or a
+    file that is no complete record, at a job's path is never replaced without ``--force``: the whole
+    request is refused, naming it and why."""
+    todo, reuse, conflicts, damaged = [], [], [], []
     for job in jobs:
-        existing, differs = _standing(job, request.force)
-        if existing is not None:
-            reuse.append((job, existing))
-        elif differs is not None:
-            conflicts.append((job, differs))
+        standing = _standing(job, request.force)
+        if standing.record is not None:
+            reuse.append((job, standing.record))
+        elif standing.differences is not None:
+            conflicts.append((job, standing.differences))
+        elif standing.damage is not None:
+            damaged.append(standing.damage)
         else:
             todo.append(job)
+    if damaged:
+        more = f" (and {len(damaged) - 1} more)" if len(damaged) > 1 else ""
+        raise StfbenchError(
+            f"{damaged[0]}{more}; it stands where this run would write, and stfbench writes records whole (was "
+            "it edited, truncated or merged?): nothing was run; move it away, or pass --force to replace it"
+        )
     if conflicts:
         shown = "; ".join(f"{job.record} ({', '.join(diff[:4])})" for job, diff in conflicts[:3])
         more = f" and {len(conflicts) - 3} more" if len(conflicts) > 3 else ""
@@ -334,6 +352,7 @@ def preview(
     Estimates come from ``costs`` (default: the complete records under ``request.runs_dir``); a resumed
     job's counts the training steps left and the whole evaluation."""
     preset, source, target, jobs = resolve(request)
+    _folders(request, create=False)
     todo, reuse, n_train = _keyed(request, preset, source, target, jobs, progress)
     total = preset.total_iterations(n_train)
     costs = costs or RunCosts(request.runs_dir)

@@ -125,6 +125,11 @@ def load_checkpoint(path: Path) -> dict[str, Any]:
     path = Path(path)
     if not path.is_file():
         raise StfbenchError(f"{path}: {'is a folder, not a' if path.is_dir() else 'no such'} checkpoint file")
+    with open(path, "rb") as f:
+        head = f.read(4)
+    if not head.startswith((b"PK\x03\x04", b"\x80")):  # torch.save's zip archive, or a legacy pickle
+        what = "an empty file" if not head else f"it starts with {head!r}"
+        raise StfbenchError(f"{path}: not a torch file ({what}; a checkpoint is the zip archive torch.save writes)")
     try:
         state = torch.load(path, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as err:

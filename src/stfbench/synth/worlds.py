@@ -19,7 +19,9 @@ So a domain's synthetic twin is one world, whichever role reads it: the held-out
 are the first scans of a target tree of that split, and an STF-like train split (the Oracle's) never
 holds a street of the val split. A tree is
 written into a temporary folder beside ``out`` and renamed into place when complete, so an interrupted
-run leaves nothing half-written; an ``out`` that already holds files is refused unless ``force``.
+run leaves nothing half-written; an ``out`` that already holds files is refused unless ``force``, and
+even then unless it is a tree ``stfbench synth`` wrote (it holds :data:`MARK`): ``--force`` never deletes
+a dataset or anyone's other files.
 
 Adverse-weather severities are drawn per scan from :data:`~stfbench.synth.weather.WEATHER_MODELS`
 (or fixed with ``severity``); the weather list records each scan's weather, and ``severities.csv``
@@ -30,6 +32,7 @@ from __future__ import annotations
 
 import zlib
 from collections.abc import Callable, Iterable, Mapping
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -115,11 +118,26 @@ def _split_sizes(scans: int, splits: Mapping[str, int] | None, default: Mapping[
     """``splits`` (or ``default``) checked: counts of the default's splits, adding up to ``scans``."""
     sizes = dict(default if splits is None else splits)
     bad = set(sizes) - set(default)
-    if bad or any(not isinstance(v, int) or v < 0 for v in sizes.values()) or sum(sizes.values()) != scans:
+    if bad:
+        raise StfbenchError(f"split {sorted(bad)[0]!r} (--split): this synthetic world writes the splits "
+                            f"{', '.join(default)}")  # fmt: skip
+    if any(not isinstance(v, int) or v < 0 for v in sizes.values()) or sum(sizes.values()) != scans:
         raise StfbenchError(
             f"split sizes {dict(sizes)} must be non-negative {'/'.join(default)} counts adding up to {scans}"
         )
     return {split: sizes.get(split, 0) for split in default}
+
+
+#: The file that marks a tree ``stfbench synth`` wrote: ``--force`` replaces such a tree, never another folder.
+MARK = ".stfbench-synthetic"
+
+
+@contextmanager
+def _tree(out: str | Path, force: bool):
+    """:class:`~stfbench.formats.AtomicTree` of a synthetic tree, marked with :data:`MARK`."""
+    with AtomicTree(out, force, owner=MARK) as tmp:
+        yield tmp
+        (tmp / MARK).write_text("written by stfbench synth; `stfbench synth ... --force` may replace this tree\n")
 
 
 def write_semantickitti(
@@ -132,7 +150,7 @@ def write_semantickitti(
     dev = _sensor("semantickitti", sensor)
     n_val = max(1, scans // 5) if scans >= 2 else 0
     n_val = _split_sizes(scans, splits, {"train": scans - n_val, "val": n_val})["val"]
-    with AtomicTree(out, force) as tmp:
+    with _tree(out, force) as tmp:
         for k in range(scans):
             split, seq, frame = ("val", "08", k - (scans - n_val)) if k >= scans - n_val else ("train", "00", k)
             s, _ = simulate("semantickitti", seed, SPLIT_OFFSET[split] + frame, dev)
@@ -154,7 +172,7 @@ def write_synlidar(
     if val_scans > 5000:
         raise StfbenchError(f"at most 5000 held-out SynLiDAR-like scans (sequences 50-99), got {val_scans}")
     dev = _sensor("synlidar", sensor)
-    with AtomicTree(out, force) as tmp:
+    with _tree(out, force) as tmp:
         for k in range(scans):
             split, j, first = ("val", k - (scans - val_scans), 50) if k >= scans - val_scans else ("train", k, 0)
             s, _ = simulate("synlidar", seed, SPLIT_OFFSET[split] + j, dev)
@@ -187,7 +205,7 @@ def write_semanticstf(
     specs = {w: get_weather(w) for w in weathers}
     fixed = {w: get_weather(w).check(v) for w, v in (severity or {}).items()}
     dev = _sensor("semanticstf", sensor)
-    with AtomicTree(out, force) as tmp:
+    with _tree(out, force) as tmp:
         lists: dict[str, dict[str, str]] = {split: {} for split in SemanticSTF.SPLITS}
         log = ["scan,weather,severity,layout,points,dropped,replaced,created"]
         for n, (split, j) in enumerate(stf_splits(scans, splits)):
@@ -226,7 +244,7 @@ def write_stf_clear(
     _check_count(scans)
     _split_sizes(scans, splits, {"val": scans})
     dev = _sensor("semanticstf", sensor)
-    with AtomicTree(out, force) as tmp:
+    with _tree(out, force) as tmp:
         for j in range(scans):
             clear, _ = simulate("semanticstf", seed, SPLIT_OFFSET["val"] + j, dev)
             SemanticKITTI.write(tmp, Scan(clear.points, raw_labels=clear.raw.astype(np.uint32),

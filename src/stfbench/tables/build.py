@@ -159,11 +159,12 @@ def _row_runs(row, study: Study, runs_dir: Path, preset: str, bad: list[str]) ->
 
 
 def load_runs(
-    study: Study, runs_dir: Path, preset: str, skip_unreadable: bool = False
+    study: Study, runs_dir: Path, preset: str, skip_unreadable: bool = False, offer_skip: bool = True
 ) -> tuple[list[Runs], list[str], list[str]]:
     """Every row's complete records under ``runs_dir``, the rows that have none, and the notes to state
     under the table (records left out, mixed environments). An unreadable record is an error naming it,
-    unless ``skip_unreadable``."""
+    unless ``skip_unreadable``; the error offers ``--skip-unreadable`` where the command has it
+    (``offer_skip``)."""
     base = variant_folder(runs_dir, study.source, study.target, preset, "")
     found, missing, bad = [], [], []
     for row in study.rows:
@@ -173,7 +174,9 @@ def load_runs(
         raise StfbenchError(
             f"{len(bad)} run record(s) of study {study.name} cannot be read: " + "; ".join(bad[:5])
             + (f"; and {len(bad) - 5} more" if len(bad) > 5 else "")
-            + ". Fix or remove them, or pass --skip-unreadable to leave them out (they are then listed under the table)"
+            + ". Fix or remove them"
+            + (", or pass --skip-unreadable to leave them out (they are then listed under the table)" if offer_skip
+               else " (or remake them: the run again, with --force)")
         )  # fmt: skip
     _same_schedule(found, base)
     notes = [f"Left out, unreadable: {'; '.join(bad)}."] if bad else []
@@ -274,7 +277,7 @@ def build(
         if not runs:
             raise StfbenchError(
                 f"no complete records for study {study.name} under {runs_dir} (preset {preset}); "
-                f"run `nox -s {name}` or `stfbench study {study.name} --preset {preset}` first"
+                f"run `stfbench study {kind.name} --preset {preset} --runs {runs_dir}` first"
             )
         base = next((r for r in runs if r.label == study.baseline), None)
         refs, refs_missing = load_references(study, runs_dir, study_preset, runs)

@@ -156,7 +156,7 @@ def _agreement(lines: list[RobustLine], study: Study, runs_dir: Path, preset: st
     from ..stats import Runs
     from .build import load_runs
 
-    runs = {r.variant: r for r in load_runs(study, runs_dir, preset)[0]}
+    runs = {r.variant: r for r in load_runs(study, runs_dir, preset, offer_skip=False)[0]}
     for ln in lines:
         r = runs.get(ln.variant)
         if r is not None and all(k in r.records for k in ln.mce.seeds):
