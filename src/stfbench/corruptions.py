@@ -293,6 +293,7 @@ def write_tree(
             if scan.raw_labels is None:
                 raise StfbenchError(f"scan {scan.scan_id}: a corrupted tree needs labelled scans")
             ids.append(scan.scan_id)
+            scan = replace(scan, ring=rings(scan))  # read from the storage order once, not at every level
             SemanticKITTI.write(tmp / "clean", replace(scan, scan_id=f"08/{k:06d}"))
             for c, severity in levels:
                 bad = CORRUPTIONS[c](scan, severity, scan_rng(seed, c, severity, k), label_map)
