@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
+from . import portable as pm
 from .errors import StfbenchError
 
 
@@ -39,7 +40,7 @@ class Projection:
 
 def _rows(xyz: np.ndarray, r: np.ndarray, height: int, fov_up: float, fov_down: float) -> np.ndarray:
     up, down = np.radians(fov_up), np.radians(fov_down)
-    pitch = np.arcsin(np.clip(xyz[:, 2] / np.maximum(r, 1e-9), -1.0, 1.0))
+    pitch = pm.arcsin(np.clip(xyz[:, 2] / np.maximum(r, 1e-9), -1.0, 1.0))
     return np.clip(np.floor((1.0 - (pitch + abs(down)) / (abs(up) + abs(down))) * height), 0, height - 1).astype(
         np.int64
     )
@@ -49,7 +50,7 @@ def beam_rows(xyz: np.ndarray, rows: int = 64, fov_up: float = 3.0, fov_down: fl
     """The row of each point in :func:`project`'s image of ``rows`` rows: its elevation bin, the laser
     ring of a sensor with ``rows`` evenly spaced beams over the FOV (for scans that store no ring)."""
     xyz = np.asarray(xyz, dtype=np.float32)
-    return _rows(xyz, np.sqrt(np.einsum("ij,ij->i", xyz, xyz)), rows, fov_up, fov_down)
+    return _rows(xyz, pm.norm3(xyz), rows, fov_up, fov_down)
 
 
 def stored_rings(xyz: np.ndarray, window: int = 32) -> np.ndarray | None:
@@ -65,13 +66,13 @@ def stored_rings(xyz: np.ndarray, window: int = 32) -> np.ndarray | None:
     xyz = np.asarray(xyz, dtype=np.float64)
     if len(xyz) < 2:
         return np.zeros(len(xyz), np.uint8) if len(xyz) else None
-    phi = np.unwrap(np.arctan2(xyz[:, 1], xyz[:, 0]))
+    phi = np.unwrap(pm.arctan2(xyz[:, 1], xyz[:, 0]))
     phi = (phi - phi[0]) * (1.0 if phi[-1] >= phi[0] else -1.0)
     if np.mean(np.diff(phi) < -np.radians(1.0)) > 0.01 or phi[-1] >= 255 * 2 * np.pi:
         return None
     turn = np.floor(phi / (2 * np.pi)).astype(np.int64)
     ends = np.flatnonzero(np.diff(turn) > 0)  # the last point of each ring but the last, roughly
-    elevation = np.arctan2(xyz[:, 2], np.hypot(xyz[:, 0], xyz[:, 1]))
+    elevation = pm.arctan2(xyz[:, 2], pm.hypot(xyz[:, 0], xyz[:, 1]))
     step = np.abs(np.diff(elevation))  # step[i]: between points i and i + 1
     starts = []
     for end in ends:
@@ -89,8 +90,8 @@ def project(xyz: np.ndarray, height: int = 64, width: int = 2048, fov_up: float 
     instead of RangeNet++'s sort by decreasing range; the result is the same.
     """
     xyz = np.asarray(xyz, dtype=np.float32)
-    r = np.sqrt(np.einsum("ij,ij->i", xyz, xyz))
-    yaw = -np.arctan2(xyz[:, 1], xyz[:, 0])
+    r = pm.norm3(xyz)
+    yaw = -pm.arctan2(xyz[:, 1], xyz[:, 0])
     col = np.clip(np.floor(0.5 * (yaw / np.pi + 1.0) * width), 0, width - 1).astype(np.int64)
     row = _rows(xyz, r, height, fov_up, fov_down)
     pixel = row * width + col

@@ -355,11 +355,25 @@ def environment(device: str, threads: int) -> dict[str, Any]:
         "processor": platform.processor() or platform.machine(),
         "machine": platform.machine(),
         "cpu_capability": torch.backends.cpu.get_cpu_capability(),  # the kernels torch dispatches to
+        "numpy_simd": numpy_simd(),  # and numpy (its transcendental loops differ between them)
         "device": device,
         "threads": threads,
         "git_commit": git_commit(),
         "plugins": plugin_digests(),
     }
+
+
+def numpy_simd() -> str:
+    """numpy's baseline and the SIMD targets it dispatches to on this CPU, ``X86_V2+X86_V3`` (its
+    ``np.show_runtime`` reads the same tables): ``np.sin`` and the like pick their loop by it, so the
+    training-side numpy arithmetic (augmentation) differs between, say, AVX2 and AVX-512 machines;
+    the synthetic worlds do not (:mod:`stfbench.portable`)."""
+    try:
+        from numpy._core._multiarray_umath import __cpu_baseline__, __cpu_dispatch__, __cpu_features__
+    except ImportError:  # a numpy that moved its tables
+        return "unknown"
+    found = [f for f in __cpu_dispatch__ if __cpu_features__.get(f)]
+    return "+".join([*__cpu_baseline__[-1:], *found]) or "none"
 
 
 def plugin_digests() -> dict[str, str]:

@@ -6,11 +6,13 @@ folder and compares the new record with the committed one: every confusion matri
 weather, per scan, held-out source) and every IoU under every protocol.
 
 On CPU, runs are deterministic (fixed threads, deterministic algorithms, seeded streams), so where
-torch, numpy, the machine architecture, torch's CPU capability (AVX2, AVX512, ...) and the thread count
-are those the record was made with, the check is exact:
-any difference is a regression. Elsewhere floating-point results may legitimately differ, and the check
-allows ``TOLERANCE`` percentage points on each mIoU and ignores the matrices; it says which mode it
-used. ``update`` rewrites the committed records after an intended change.
+torch, numpy, the machine architecture, torch's CPU capability (AVX2, AVX512, ...), numpy's SIMD targets
+and the thread count are those the record was made with, the check is exact: any difference is a
+regression. The synthetic data are the same bytes on every machine (:mod:`stfbench.portable`), so the
+configuration, data digests included, must match everywhere. Elsewhere floating-point results of
+training may legitimately differ, and the check allows ``TOLERANCE`` percentage points on each mIoU and
+ignores the matrices; it says which mode it used. ``update`` rewrites the committed records after an
+intended change.
 """
 
 from __future__ import annotations
@@ -27,7 +29,7 @@ from ..records import config_differences, environment, read_record, write_record
 
 TOLERANCE = 1.0  # mIoU percentage points, where the platform differs from the record's
 #: what decides floating-point results: library versions, the kernels torch dispatches to, threads
-_PLATFORM_KEYS = ("torch", "numpy", "machine", "cpu_capability", "threads", "device")
+_PLATFORM_KEYS = ("torch", "numpy", "machine", "cpu_capability", "numpy_simd", "threads", "device")
 
 
 @dataclass

@@ -16,6 +16,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .. import portable as pm
+
 
 @dataclass(frozen=True)
 class Primitive:
@@ -49,10 +51,10 @@ class Box(Primitive):
     yaw: float = 0.0
 
     def bounds(self):
-        return self.cx, self.cy, float(np.hypot(self.hx, self.hy)), self.cz - self.hz, self.cz + self.hz
+        return self.cx, self.cy, pm.hypot(self.hx, self.hy), self.cz - self.hz, self.cz + self.hz
 
     def _local(self, o, d):
-        c, s = np.float32(np.cos(self.yaw)), np.float32(np.sin(self.yaw))
+        c, s = np.float32(pm.cos(self.yaw)), np.float32(pm.sin(self.yaw))
         px, py, pz = o[0] - self.cx, o[1] - self.cy, o[2] - self.cz
         origin = (c * px + s * py, -s * px + c * py, pz)
         return origin, (c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1], d[:, 2])
@@ -128,8 +130,8 @@ class Ellipsoid(Primitive):
         p, inv = self._scaled(o)
         q = d * inv
         a = (q * q).sum(axis=1)
-        b = q @ p
-        disc = b * b - a * (float(p @ p) - 1.0)
+        b = q[:, 0] * p[0] + q[:, 1] * p[1] + q[:, 2] * p[2]  # not q @ p: BLAS picks its kernel by CPU
+        disc = b * b - a * (float(p[0] * p[0] + p[1] * p[1] + p[2] * p[2]) - 1.0)
         with np.errstate(invalid="ignore"):
             t = (-b - np.sqrt(disc)) / a
         return np.where((disc > 0) & (t > 0), t, np.inf)
@@ -137,7 +139,7 @@ class Ellipsoid(Primitive):
     def incidence(self, o, d, t):
         p, inv = self._scaled(o)
         normal = (p + t[:, None] * (d * inv)) * inv  # gradient of the implicit function, up to a factor
-        return np.abs((normal * d).sum(axis=1)) / np.linalg.norm(normal, axis=1)
+        return np.abs((normal * d).sum(axis=1)) / pm.norm3(normal)
 
 
 @dataclass(frozen=True)

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .. import portable as pm
 from .scene import Scene
 from .sensors import P_MIN, Sensor
 
@@ -67,18 +68,18 @@ def cast(scene: Scene, sensor: Sensor, rng: np.random.Generator) -> Hits:
     step = 2 * np.pi / cols
     for prim in scene.prims:
         cx, cy, radius, z0, z1 = prim.bounds()
-        dist = float(np.hypot(cx, cy))
+        dist = pm.hypot(cx, cy)
         if dist <= radius + 0.2:
             c0, c1 = 0, cols
             near, far = 0.05, dist + radius
         else:
-            phi = np.arctan2(cy, cx) % (2 * np.pi)
-            half = np.arcsin(min(1.0, radius / dist)) + 2 * step
+            phi = pm.arctan2(cy, cx) % (2 * np.pi)
+            half = pm.arcsin(min(1.0, radius / dist)) + 2 * step
             c0, c1 = int(np.floor((phi - half) / step)), int(np.ceil((phi + half) / step)) + 1
             near, far = dist - radius, dist + radius
         top, bottom = z1 - sensor.mount_height, z0 - sensor.mount_height
-        el_hi = np.arctan2(top, near if top > 0 else far) + _MARGIN_EL
-        el_lo = np.arctan2(bottom, near if bottom < 0 else far) - _MARGIN_EL
+        el_hi = pm.arctan2(top, near if top > 0 else far) + _MARGIN_EL
+        el_lo = pm.arctan2(bottom, near if bottom < 0 else far) - _MARGIN_EL
         r0, r1 = int(np.searchsorted(-el, -el_hi)), int(np.searchsorted(-el, -el_lo))
         if r1 <= r0:
             continue

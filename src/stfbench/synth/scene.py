@@ -32,6 +32,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from .. import portable as pm
 from ..errors import StfbenchError
 from .primitives import Box, Cylinder, Ellipsoid, GroundPatch, Primitive
 
@@ -233,7 +234,7 @@ class _Builder:
         self._part(x, y, -0.1 * L, 0.28 * L, 0.45 * W, 0.28 * H, 0.2 + 0.45 * H + 0.26 * H, yaw, kind, inst, rho)
 
     def _part(self, x, y, along, hx, hy, hz, z, yaw, kind, inst, rho):
-        self.box(x + along * np.cos(yaw), y + along * np.sin(yaw), z, hx, hy, hz, kind, yaw, inst, rho)
+        self.box(x + along * pm.cos(yaw), y + along * pm.sin(yaw), z, hx, hy, hz, kind, yaw, inst, rho)
 
     def truck(self, x, y, yaw, moving=False):
         if not self.clear_of_ego(x, y, 5.5):

@@ -31,6 +31,7 @@ from functools import cached_property
 
 import numpy as np
 
+from .. import portable as pm
 from ..registry import Registry
 
 #: Detection threshold on ``rho * cos(theta) / R^2`` (LISA: 0.9 / r_max^2, r_max = 200 m).
@@ -97,7 +98,8 @@ class Sensor:
         offsets = np.radians(rng.uniform(-self.azimuth_offset_deg, self.azimuth_offset_deg, self.rows))
         az = 2 * np.pi * np.arange(self.columns) / self.columns + offsets[:, None]
         el = self.elevations[:, None]
-        d = np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.broadcast_to(np.sin(el), az.shape)], -1)
+        cos_el, sin_el = pm.cos(el), pm.sin(el)
+        d = np.stack([cos_el * pm.cos(az), cos_el * pm.sin(az), np.broadcast_to(sin_el, az.shape)], -1)
         d = d.astype(np.float32)
         d.flags.writeable = False
         return d
@@ -113,7 +115,7 @@ class Sensor:
         """
         if self.per_class_intensity:
             return rho.astype(np.float32)
-        i = rho * (0.4 + 0.6 * cos) * (1.0 + 0.6 * np.exp(-rng_ / 8.0)) * self.laser_gain[ring]
+        i = rho * (0.4 + 0.6 * cos) * (1.0 + 0.6 * pm.exp(-rng_ / 8.0)) * self.laser_gain[ring]
         if self.intensity_noise:
             i = i * rng.lognormal(0.0, self.intensity_noise, i.shape)
         i = np.clip(i, 0.0, 1.0)

@@ -50,10 +50,10 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, replace
-from math import gamma, log
 
 import numpy as np
 
+from .. import portable as pm
 from ..errors import StfbenchError
 from ..registry import Registry
 from .raycast import Sweep
@@ -67,6 +67,7 @@ R1, R2 = 0.9, 1.0  # m, overlap function ramp
 DIVERGENCE = 3e-3  # rad, beam divergence (LISA, Hahner snow)
 RANGE_ACCURACY = 0.09  # m, LISA dR
 MIN_PARTICLE_RANGE = 1.0  # m: closer particles sit inside the sensor housing's blind zone
+GAMMA_2_5 = 0.75 * np.sqrt(np.pi)  # Gamma(2.5) = 3 sqrt(pi) / 4, from IEEE operations (math.gamma calls the C library)
 GROUND = np.array([ROAD, PARKING, SIDEWALK, OTHER_GROUND, LANE_MARKING])
 N_WATER = 1.33
 
@@ -94,7 +95,7 @@ class WeatherResult:
 
 def _ranges(points: np.ndarray) -> np.ndarray:
     xyz = points[:, :3]
-    return np.sqrt(np.einsum("ij,ij->i", xyz, xyz))
+    return pm.norm3(xyz)
 
 
 def _snr(points: np.ndarray, r: np.ndarray) -> np.ndarray:
@@ -120,11 +121,11 @@ def fog_integral(alpha: float, r_max: float = 15.0, dr: float = 0.05) -> tuple[n
     beyond ``r_max`` the integral is at its plateau.
     """
     r = np.arange(1, int(r_max / dr) + 1) * dr
-    e = np.where(r >= R1, np.exp(-2 * alpha * r) * np.clip((r - R1) / (R2 - R1), 0, 1) / r**2, 0.0)
+    e = np.where(r >= R1, pm.exp(-2 * alpha * r) * np.clip((r - R1) / (R2 - R1), 0, 1) / r**2, 0.0)
     m = int(round(C_LIGHT * TAU_H / dr))  # the pulse spans c tau_H of range
     lag = np.arange(len(r))[:, None] - np.arange(len(r))[None, :]  # k - l
     band = (lag >= 0) & (lag <= m)
-    g = np.where(band, np.sin(np.pi * np.clip(lag, 0, m) * dr / (C_LIGHT * TAU_H)) ** 2, 0.0) * e[None, :]
+    g = np.where(band, pm.sin(np.pi * np.clip(lag, 0, m) * dr / (C_LIGHT * TAU_H)) ** 2, 0.0) * e[None, :]
     g = np.cumsum(g, axis=1) * (2 * dr / C_LIGHT)
     g = np.where(lag <= 0, g, 0.0)  # receiving range k at most the target range j (lag = k - j here)
     return r, g.max(axis=0), r[g.argmax(axis=0)]
@@ -132,7 +133,7 @@ def fog_integral(alpha: float, r_max: float = 15.0, dr: float = 0.05) -> tuple[n
 
 def fog_beta(alpha: float) -> float:
     """Hahner's backscattering coefficient ``beta = 0.046 / MOR`` with ``MOR = ln(20) / alpha``."""
-    return 0.046 * alpha / log(20.0)
+    return 0.046 * alpha / pm.log(20.0)
 
 
 def fog_critical_range(alpha: float, beta: float | None = None) -> float:
@@ -140,7 +141,7 @@ def fog_critical_range(alpha: float, beta: float | None = None) -> float:
     beta = fog_beta(alpha) if beta is None else beta
     grid, integral, _ = fog_integral(alpha)
     r0 = np.arange(0.1, 200.0, 0.1)
-    wins = np.interp(r0, grid, integral) * r0**2 * beta / BETA0 > np.exp(-2 * alpha * r0)
+    wins = np.interp(r0, grid, integral) * r0**2 * beta / BETA0 > pm.exp(-2 * alpha * r0)
     return float(r0[np.argmax(wins)]) if wins.any() else float("inf")
 
 
@@ -153,7 +154,7 @@ def fog(sweep: Sweep, alpha: float, rng: np.random.Generator, beta: float | None
     r = _ranges(p)
     grid, integral, argmax = fog_integral(alpha)
     i_ratio = np.interp(r, grid, integral) * r**2 * beta / BETA0
-    transmission = np.exp(-2 * alpha * r)
+    transmission = pm.exp(-2 * alpha * r)
     clutter = i_ratio > transmission
     new_r = np.interp(r[clutter], grid, argmax) + noise * rng.beta(2.0, 20.0, int(clutter.sum()))
     p[clutter, :3] *= (new_r / np.maximum(r[clutter], 1e-6))[:, None]
@@ -185,26 +186,26 @@ class Particles:
     @property
     def extinction(self) -> float:
         """``alpha = 1e-6 (pi / 4) int D^2 Q_ext N(D) dD`` with Q_ext = 2, in 1/m."""
-        return 1e-6 * np.pi * self.n0 / self.lam**3
+        return 1e-6 * np.pi * self.n0 / (self.lam * self.lam * self.lam)
 
     @property
     def visible_scale(self) -> float:
         """``c`` in ``r_vis(D) = c sqrt(D_mm)``: beyond it a particle's return is below ``P_MIN``."""
-        return (self.rho * 1e-6 / (DIVERGENCE**2 * P_MIN)) ** 0.25
+        return pm.power(self.rho * 1e-6 / (DIVERGENCE**2 * P_MIN), 0.25)
 
     @property
     def visible_per_beam(self) -> float:
         """Mean number of particles per beam whose return reaches ``P_MIN``."""
         c = self.visible_scale
-        return np.pi / 12 * DIVERGENCE**2 * c**3 * self.n0 * gamma(2.5) / self.lam**2.5
+        return np.pi / 12 * DIVERGENCE**2 * (c * c * c) * self.n0 * GAMMA_2_5 / pm.power(self.lam, 2.5)
 
 
 def marshall_palmer(rate: float) -> Particles:
-    return Particles(8000.0, 4.1 * rate**-0.21, 0.020)
+    return Particles(8000.0, 4.1 * pm.power(rate, -0.21), 0.020)
 
 
 def gunn_marshall(rate: float) -> Particles:
-    return Particles(7600.0 * rate**-0.87, 2.55 * rate**-0.48, 0.9)
+    return Particles(7600.0 * pm.power(rate, -0.87), 2.55 * pm.power(rate, -0.48), 0.9)
 
 
 def _precipitation(
@@ -220,7 +221,7 @@ def _precipitation(
         p[:, 3] *= ratio
         snr *= ratio
     alpha = particles.extinction if particles else 0.0
-    transmission = np.exp(-2 * alpha * r)
+    transmission = pm.exp(-2 * alpha * r)
     target = np.concatenate([snr * P_MIN * transmission, np.zeros(m)])  # extinction covers mean blocking
     scatter = np.zeros(n + m, bool)
     best = np.zeros(n + m)
@@ -230,15 +231,15 @@ def _precipitation(
         # holds inside r_win(D) = r_vis(D) (P_MIN / P0)^(1/4); their number is Poisson with the visible
         # mean thinned by the volume ratio, drawn as one Poisson total spread over the beams
         ratio = np.minimum(1.0, P_MIN / np.maximum(target, 1e-30))
-        cum = np.cumsum(ratio**0.75) * particles.visible_per_beam
+        cum = np.cumsum(pm.power(ratio, 0.75)) * particles.visible_per_beam
         total = rng.poisson(cum[-1])
         beam = np.searchsorted(cum, np.sort(rng.random(total)) * cum[-1], side="right")
         d = rng.gamma(2.5, 1.0 / particles.lam, total)  # mm, tilted by r_win^3 ~ D^1.5
         shrink = np.sqrt(np.sqrt(ratio[beam]))
-        rp = np.maximum(particles.visible_scale * shrink * np.sqrt(d) * rng.random(total) ** (1 / 3), 1e-6)
+        rp = np.maximum(particles.visible_scale * shrink * np.sqrt(d) * pm.power(rng.random(total), 1 / 3), 1e-6)
         reach = np.concatenate([r, np.full(m, np.inf)])
         frac = np.minimum((d * 1e-3 / (DIVERGENCE * rp)) ** 2, 1.0)
-        power = particles.rho * frac / rp**2 * np.exp(-2 * alpha * rp)
+        power = particles.rho * frac / rp**2 * pm.exp(-2 * alpha * rp)
         wins = (rp > MIN_PARTICLE_RANGE) & (rp < reach[beam]) & (power > target[beam]) & (power >= P_MIN)
         beam, rp, power = beam[wins], rp[wins], power[wins]
         np.maximum.at(best, beam, power)
