@@ -63,18 +63,21 @@ def test_every_candidate_is_the_cpu_study_with_its_own_schedule():
     assert len(schedules) == len(recipe.CANDIDATES)  # no two candidates measure the same thing
 
 
-def test_the_cpu_preset_is_the_chosen_candidate():
-    """The study trains exactly what was measured (recipe.CHOSEN), apart from its name: the schedule the
-    committed measurements of the chosen candidate recorded, not only the one the code derives today (a
-    candidate is the cpu preset with changes, so a change to the preset would move both)."""
+def test_the_cpu_preset_is_the_chosen_candidate_in_float32_and_cpu_bf16_is_it_exactly():
+    """The study trains what was measured (recipe.CHOSEN), apart from its name and its arithmetic: ``cpu``
+    trains in float32 (bf16 is 7x slower than float32 on CPUs without AMX), ``cpu+bf16`` is the measured
+    schedule exactly: the one the committed measurements of the chosen candidate recorded, not only the
+    one the code derives today (a candidate is the cpu preset with changes, so a change to the preset
+    would move both)."""
     from pathlib import Path
 
-    cpu = {**presets.get_preset("cpu").schedule(), "name": None}
-    assert cpu == {**recipe.candidate_preset(recipe.CHOSEN).schedule(), "name": None}
+    bf16 = {**presets.get_preset("cpu+bf16").schedule(), "name": None}
+    assert {**presets.get_preset("cpu").schedule(), "name": None} == {**bf16, "autocast": False}
+    assert bf16 == {**recipe.candidate_preset(recipe.CHOSEN).schedule(), "name": None}
     measured = sorted((Path(__file__).resolve().parents[1] / "results/recipe").glob(f"{recipe.CHOSEN}-seed*.json"))
     assert len(measured) >= 2  # the recipe was chosen on two seeds
     for path in measured:
-        assert {**json.loads(path.read_text())["config"]["schedule"], "name": None} == cpu, path.name
+        assert {**json.loads(path.read_text())["config"]["schedule"], "name": None} == bf16, path.name
 
 
 def test_the_committed_recipe_report_regenerates_from_the_committed_measurements(tmp_path):

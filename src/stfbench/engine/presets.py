@@ -5,12 +5,20 @@ with one thread while a second run shares the machine, excluding the one-off syn
 generation). ``cpu`` is the study behind the committed tables, its recipe chosen by measurement
 (issue #12, ``results/recipe.md``): rangeunet 64 x 512 with 16 base channels, 1000 iterations of batch 2,
 SGD 0.05 with warm-up and cosine, the cross-entropy weighted by ``(n_c + 1)^-1/2`` of each batch plus a
-Lovász-softmax term (as SalsaNext and CENet train), bfloat16 autocast, and RangeNet++'s KNN
-post-processing when scoring. On seeds 0 and 1 it reached 43.5 % and 40.0 % in-domain mIoU with every
-class above 0 IoU (19 and 18 classes above 1 %), in 740 s of training with another run on the machine;
-plain cross-entropy at width 8 (the old ``cpu``) learned 10 classes. ``paper`` is the papers' recipe
-for GPUs on the real datasets: MinkUNet, 15 epochs, SGD lr 0.24, momentum 0.9, Nesterov, weight decay
-1e-4, linear warm-up then cosine (LiDARWeather's released config, ``shared/reference/methods.md`` 2.3).
+Lovász-softmax term (as SalsaNext and CENet train), and RangeNet++'s KNN post-processing when scoring.
+Measured with bfloat16 autocast on an AMX-BF16 machine, on seeds 0 and 1 it reached 43.5 % and 40.0 %
+in-domain mIoU with every class above 0 IoU (19 and 18 classes above 1 %), in 740 s of training with
+another run on the machine; plain cross-entropy at width 8 (the old ``cpu``) learned 10 classes.
+
+``cpu`` trains in float32: bfloat16 is fast only where the CPU computes it (AMX-BF16, AVX512-BF16). A
+``cpu`` step (two scans, one thread) took 0.24 s in bf16 on the AMX machine, and on an AVX2 machine
+(AMD EPYC, no AVX-512) 7.4 s in bf16 against 1.05 s in float32; a study that spans sessions may be
+handed either machine, so it runs the arithmetic every CPU does at speed. ``cpu+bf16`` (the change
+``bf16`` of :data:`CHANGES`) is the recipe as measured, for AMX machines; its records keep apart.
+
+``paper`` is the papers' recipe for GPUs on the real datasets: MinkUNet, 15 epochs, SGD lr 0.24,
+momentum 0.9, Nesterov, weight decay 1e-4, linear warm-up then cosine (LiDARWeather's released config,
+``shared/reference/methods.md`` 2.3).
 """
 
 from __future__ import annotations
@@ -58,7 +66,7 @@ class Preset:
     optimizer: Literal["sgd", "adamw"] = "sgd"  # AdamW: CENet's recipe
     lr_schedule: Literal["cosine", "onecycle"] = "cosine"
     class_weighting: Literal["none", "inverse_sqrt"] = "none"  # the base loss of every method (Step)
-    autocast: bool = False  # bfloat16 autocast of the backbone in training (CPUs with AMX-BF16)
+    autocast: bool = False  # bfloat16 autocast of the backbone in training (fast only with AMX-BF16)
     lovasz: float = 0.0  # weight of a Lovász-softmax term added to the base loss of every method (Step)
     backbone: str = "rangeunet"
     backbone_params: Mapping[str, Any] = field(default_factory=dict)
@@ -146,7 +154,6 @@ PRESETS: Registry[Preset] = Registry.of(
             iterations=1000,
             class_weighting="inverse_sqrt",
             lovasz=1.0,
-            autocast=True,
             backbone_params={"channels": 16, "knn": True},
         ),
         Preset(
@@ -171,6 +178,7 @@ PRESETS: Registry[Preset] = Registry.of(
 #: keep apart, under their own preset folder, each stating the change in its schedule.
 CHANGES: dict[str, dict[str, Any]] = {
     "plain-ce": {"class_weighting": "none", "lovasz": 0.0},  # the papers' loss: no class weights, no Lovász
+    "bf16": {"autocast": True},  # bfloat16 autocast of the backbone: for CPUs with AMX-BF16 (7x slower on AVX2)
 }
 
 
