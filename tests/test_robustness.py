@@ -319,3 +319,23 @@ def test_corrupt_writes_a_real_semantickitti_val_split_level_by_level(kitti_tiny
     assert np.array_equal(clean.points, real.points) and np.array_equal(clean.raw_labels, real.raw_labels)
     assert len(blurred) == len(real) and np.array_equal(blurred.labels, real.labels)
     assert 0 < np.abs(blurred.points[:, :3] - real.points[:, :3]).max() < 1.0  # sigma 0.2 m: shift + jitter
+
+
+def test_the_scorer_of_a_study_scores_a_table_i_run_once_and_says_when_its_checkpoint_is_gone(study, monkeypatch):
+    root, _ = study
+    runs = root / "results/runs/synthetic-kitti-to-synthetic-stf/tiny"
+    run0 = json.loads((runs / "dropout/seed0.json").read_text())
+    run1 = json.loads((runs / "dropout/seed1.json").read_text())
+    score = rb.Scorer("tiny", (0,), root / "scored", root / ".stfbench/checkpoints")
+    assert score(run1) is None  # seed 1 is not a scored seed
+    assert score(run0).startswith("robustness: wrote ") and score(run0) is None  # scored once
+    made = rb.read_robustness(root / "scored/synthetic-kitti-c/tiny/dropout/seed0.json")
+    standing = rb.read_robustness(root / "results/robustness/synthetic-kitti-c/tiny/dropout/seed0.json")
+    assert made["levels"] == standing["levels"]  # as `stfbench robustness` scores it
+    gone = rb.Scorer("tiny", (1,), root / "scored", root / "none")
+    said = gone(run1)
+    assert said.startswith("robustness: Dropout seed 1 not scored") and "is not here" in said
+    assert not (root / "scored/synthetic-kitti-c/tiny/dropout/seed1.json").exists()
+    other = copy.deepcopy(run0)
+    other["config"]["variant"] = "dropout[p=0.5]"  # an ablation's variant is not a Table I row
+    assert score(other) is None

@@ -542,8 +542,12 @@ def test_study_runs_what_is_missing_then_writes_tables_and_figures(tmp_path, mon
     monkeypatch.setenv("STFBENCH_CACHE", str(tmp_path / "cache"))
     monkeypatch.chdir(tmp_path)
     args = ["study", "compare", "--preset", "tiny", "--seeds", "0", "--jobs", "1", "--runs", "runs"]
-    assert main(args) == 0
+    assert main([*args, "--robustness", "rob"]) == 0  # each Table I run scored on the corruptions as it ends
     out = capsys.readouterr().out
+    scored = sorted(p.parent.name for p in (tmp_path / "rob/synthetic-kitti-c/tiny").glob("*/seed0.json"))
+    assert scored == sorted(METHODS) and out.count("robustness: wrote ") == len(METHODS)  # not the Oracle, plain CE
+    assert main(["robustness", "--preset", "tiny", "--seeds", "0", "--runs", "runs", "--out", "rob", "--no-figures"]) == 0
+    assert f"{len(METHODS)} evaluated before, 0 to evaluate" in capsys.readouterr().out
     assert "| Ours (lga)" in out and "mIoU by weather" in out and "Reported by the paper" not in out
     for ext in ("md", "tex", "csv", "json"):
         assert (tmp_path / f"results/tables/tiny/compare.{ext}").stat().st_size > 0
@@ -557,9 +561,12 @@ def test_study_runs_what_is_missing_then_writes_tables_and_figures(tmp_path, mon
         "Table I rows under the papers' plain cross-entropy"
         in (tmp_path / "results/tables/tiny/compare.md").read_text()
     )
-    assert main(args) == 0  # the second time every record is reused
+    assert main([*args, "--robustness", "rob"]) == 0  # the second time every record is reused, none scored again
     runs = sum(len(STUDIES[s].rows) + len(STUDIES[s].references) for s in ("compare", "plain_ce"))
-    assert capsys.readouterr().out.count("reused ") == runs
+    out = capsys.readouterr().out
+    assert out.count("reused ") == runs and "robustness: " not in out
+    assert main(["study", "ablation", "--preset", "tiny", "--runs", "runs", "--robustness", "rob"]) == 2
+    assert "--robustness scores Table I's runs: study ablation has none" in capsys.readouterr().err
 
 
 def test_the_analysis_layer_imports_without_torch():

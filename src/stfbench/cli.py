@@ -253,6 +253,8 @@ def _study(args: argparse.Namespace) -> int:
     from .tables import build, render, write_all
 
     studies, names = needed([args.name])
+    if args.robustness and "compare" not in [s.name for s in studies]:
+        raise StfbenchError(f"--robustness scores Table I's runs: study {args.name} has none")
     tables_dir = output_folder("--tables", args.tables or f"results/tables/{args.preset}", not args.dry_run)
     figures_dir = (
         None
@@ -267,11 +269,24 @@ def _study(args: argparse.Namespace) -> int:
         options = {"runs_dir": Path(args.runs), "jobs": args.jobs, "force": args.force}
         groups = [preview(r, _Bars(), costs) for s in studies for r in requests(s, args.preset, args.seeds, **options)]
         return _dry_run(groups, args.jobs)
+    report = _report
+    if args.robustness:
+        from .engine.run import Request
+        from .robustness import Scorer
+
+        score = Scorer(args.preset, (0, 1, 2), Path(args.robustness), Request(methods=[]).checkpoints)
+
+        def report(job, record, err, reused) -> None:
+            _report(job, record, err, reused)
+            said = score(record) if record is not None and not err else None
+            if said:
+                print(said, file=sys.stderr if "not scored" in said else sys.stdout)
+
     failed = False
     for study in studies:
         print(f"study {study.name}: {study.title}")
         for job in requests(study, args.preset, args.seeds, runs_dir=Path(args.runs), jobs=args.jobs, force=args.force):
-            failed |= any(err for _, _, err in run(job, _Bars(), _report))
+            failed |= any(err for _, _, err in run(job, _Bars(), report))
     tables = {name: build(name, Path(args.runs), args.preset, args.protocol, skip_unreadable=args.skip_unreadable)
               for name in names}  # fmt: skip
     for name, group in tables.items():
@@ -710,6 +725,9 @@ def build_parser() -> argparse.ArgumentParser:
     skip_help = "leave out records that cannot be read (listed under the table) instead of failing"
     study.add_argument("--skip-unreadable", action="store_true", help=skip_help)
     study.add_argument("--dry-run", action="store_true", help=DRY_RUN)
+    study.add_argument("--robustness", metavar="OUT", type=FOLDER,
+                       help="score each Table I run of seeds 0-2 on the corrupted tree as soon as it is trained, "
+                       "while its checkpoint is here, into OUT (as `stfbench robustness --out OUT`)")  # fmt: skip
     study.set_defaults(func=_study)
 
     corrupt = commands.add_parser("corrupt", help="write the held-out source scans corrupted as SemanticKITTI-C",

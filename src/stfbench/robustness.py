@@ -459,7 +459,54 @@ def run_all(
             report(job, time.perf_counter() - t0)
 
 
+class Scorer:
+    """Scores each Table I run of ``seeds`` on the default corrupted tree as soon as it is trained, while
+    its checkpoint is on this machine (``stfbench study compare --robustness``): checkpoints are not
+    committed, so a study that spans sessions, and machines, would otherwise have to train again every
+    model whose session ended before ``stfbench robustness`` ran. A run whose checkpoint is gone is said
+    and left (``stfbench robustness`` names the command that remakes it); a scoring that fails is said
+    and does not stop the study."""
+
+    def __init__(self, preset: str, seeds: Sequence[int], out: Path, checkpoints: Path, progress=None) -> None:
+        from .studies import STUDIES
+
+        self.preset, self.seeds, self.out, self.checkpoints = preset, set(seeds), Path(out), Path(checkpoints)
+        study = STUDIES["compare"]
+        self.source = study.source
+        self.labels = {r.method: r.label for r in study.rows if not r.sets and r.source is None}
+        self.progress = progress
+        self._tree: tuple[CorruptedTree, str] | None = None
+
+    def wants(self, run: Mapping[str, Any]) -> bool:
+        """Whether ``run`` is a row of Table I on this preset and of a scored seed."""
+        c = run["config"]
+        return (c["preset"] == self.preset and c["source"] == self.source and c["seed"] in self.seeds
+                and c["variant"] == c["method"] and c["method"] in self.labels)  # fmt: skip
+
+    def __call__(self, run: Mapping[str, Any]) -> str | None:
+        """Score ``run`` if it is wanted and not scored yet; one line saying what happened, or None."""
+        if not self.wants(run):
+            return None
+        label = self.labels[run["config"]["method"]]
+        what = f"{label} seed {run['config']['seed']}"
+        try:
+            tree, digest = self.tree()
+            todo, _ = plan([(label, run)], tree, digest, self.out, self.checkpoints)
+            t0 = time.perf_counter()
+            run_all(todo, tree, digest, progress=self.progress)
+        except StfbenchError as err:
+            return f"robustness: {what} not scored: {err}"
+        return f"robustness: wrote {todo[0].record} ({time.perf_counter() - t0:.0f} s)" if todo else None
+
+    def tree(self) -> tuple[CorruptedTree, str]:
+        if self._tree is None:
+            tree = default_tree(self.preset, progress=self.progress)
+            self._tree = tree, tree_digest(tree)
+        return self._tree
+
+
 __all__ = [
+    "Scorer",
     "DEFAULT_TREE", "Job", "clean_scans", "corruption_errors", "default_tree", "evaluate_run", "level_miou",
     "load_robustness", "mce", "mrr", "paired_differences", "plan", "read_robustness", "require_checkpoints",
     "resilience_rates", "robustness_path", "run_all", "tree_digest", "tree_name", "unscored",
