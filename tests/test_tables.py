@@ -387,11 +387,15 @@ def test_records_of_different_environments_are_stated_under_the_table(tmp_path):
     runs = tmp_path / "runs"
     for s in range(3):
         rec = record("source_only", s, [cm(20, 10)] * 4)
-        rec["environment"] = {**rec["environment"], "threads": 2 if s == 2 else 1, "git_commit": f"{s % 2}" * 40}
+        rec["environment"] = {**rec["environment"], "threads": 2 if s == 2 else 1, "git_commit": f"{s % 2}" * 40,
+                              "cpu_capability": "AVX512" if s else "AVX2",
+                              "numpy_simd": "X86_V2+X86_V3+X86_V4" if s else "X86_V2+X86_V3"}  # fmt: skip
         write(runs, rec)
     (table,) = build("compare", runs, reps=20)
     (note,) = [n for n in table.notes if n.startswith("Records made in different environments")]
     assert "git_commit 0000000 (2 runs), 1111111 (1 runs)" in note and "threads 1 (2 runs), 2 (1 runs)" in note
+    assert "cpu_capability AVX2 (1 runs), AVX512 (2 runs)" in note  # a study that moved between machines
+    assert "numpy_simd X86_V2+X86_V3 (1 runs), X86_V2+X86_V3+X86_V4 (2 runs)" in note
     assert "stfbench" not in note  # the same everywhere: not mentioned
     for fmt in ("markdown", "latex", "json"):
         assert "Records made in different environments" in render([table], fmt)
@@ -546,7 +550,8 @@ def test_study_runs_what_is_missing_then_writes_tables_and_figures(tmp_path, mon
     out = capsys.readouterr().out
     scored = sorted(p.parent.name for p in (tmp_path / "rob/synthetic-kitti-c/tiny").glob("*/seed0.json"))
     assert scored == sorted(METHODS) and out.count("robustness: wrote ") == len(METHODS)  # not the Oracle, plain CE
-    assert main(["robustness", "--preset", "tiny", "--seeds", "0", "--runs", "runs", "--out", "rob", "--no-figures"]) == 0
+    table_only = ["robustness", "--preset", "tiny", "--seeds", "0", "--runs", "runs", "--out", "rob", "--no-figures"]
+    assert main(table_only) == 0
     assert f"{len(METHODS)} evaluated before, 0 to evaluate" in capsys.readouterr().out
     assert "| Ours (lga)" in out and "mIoU by weather" in out and "Reported by the paper" not in out
     for ext in ("md", "tex", "csv", "json"):

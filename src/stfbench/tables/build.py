@@ -184,7 +184,9 @@ def load_runs(
 
 
 #: The environment fields that can change a run's numbers or say which code made it.
-_ENVIRONMENT_KEYS = ("stfbench", "git_commit", "threads", "device", "torch", "numpy", "cpu_capability", "machine")
+_ENVIRONMENT_KEYS = (
+    "stfbench", "git_commit", "threads", "device", "torch", "numpy", "cpu_capability", "numpy_simd", "machine",
+)  # fmt: skip
 
 
 def environment_notes(runs: list[Runs]) -> list[str]:
