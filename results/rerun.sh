@@ -25,7 +25,7 @@ fi
 PY=$REPO/.nox/shared/bin/python
 [ -x "$PY" ] || (cd "$REPO" && pip install -q nox && nox -s lint > /dev/null)  # makes .nox/shared
 ln -sfn "$TREE/methods" "$WORK/pkgs/stfbench_methods"  # the frozen methods/, as the installed package is
-export PYTHONPATH=$TREE/src:$WORK/pkgs STFBENCH_PLUGINS=stfbench_methods
+export PYTHONPATH=$TREE/src:$WORK/pkgs STFBENCH_PLUGINS=stfbench_methods PYTHONUNBUFFERED=1  # log lines as they happen
 RUNS=$REPO/results/runs-next
 ROB=$REPO/results/robustness-next
 cd "$WORK"  # checkpoints: $WORK/.stfbench/checkpoints
