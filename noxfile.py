@@ -13,6 +13,7 @@ is installed once, not once per session (``shared/reference/harness.md`` section
     nox -s robustness the compare study's saved models on Robo3D's eight corruptions: mCE, mRR (seeds 0-2)
     nox -s results    the committed tables and README's table blocks made again from the committed records
     nox -s regress    rerun results/regress and fail on any changed metric
+    nox -s env        only make the shared environment (results/rerun.sh uses it)
 
 Options after ``--`` go to the ``stfbench`` command of the session, for example
 ``nox -s compare -- --preset quick --seeds 0 1 2``.
@@ -53,6 +54,12 @@ def run(session: nox.Session, tool: str, *args: str) -> None:
     shared_env(session)
     env = {"PATH": f"{ENV / 'bin'}{os.pathsep}{os.environ.get('PATH', '')}", "VIRTUAL_ENV": str(ENV)}
     session.run(str(ENV / "bin" / tool), *args, env=env, external=True)
+
+
+@nox.session(python=False)
+def env(session: nox.Session) -> None:
+    """Only make (or bring up to date) ``.nox/shared``: what ``results/rerun.sh`` runs the study with."""
+    shared_env(session)
 
 
 @nox.session(python=False)

@@ -18,20 +18,24 @@ FULL=$(git -C "$REPO" rev-parse "$COMMIT^{commit}")
 TREE=$WORK/tree-${FULL:0:12}
 mkdir -p "$WORK/pkgs"
 [ -d "$TREE" ] || git -C "$REPO" worktree add --detach "$TREE" "$FULL" > /dev/null
-if [ "$(git -C "$TREE" rev-parse HEAD)" != "$FULL" ]; then
-    echo "rerun: $TREE is not at $COMMIT" >&2
+if [ "$(git -C "$TREE" rev-parse HEAD 2> /dev/null)" != "$FULL" ]; then
+    echo "rerun: $TREE is not a worktree at $COMMIT; remove it (git worktree prune) and run again" >&2
     exit 2
 fi
 PY=$REPO/.nox/shared/bin/python
-[ -x "$PY" ] || (cd "$REPO" && pip install -q nox && nox -s lint > /dev/null)  # makes .nox/shared
+if [ ! -x "$PY" ]; then  # the README's environment (.nox/shared), made as its test command makes it
+    python3 -m pip install -q nox
+    (cd "$REPO" && python3 -m nox -s env)
+fi
 ln -sfn "$TREE/methods" "$WORK/pkgs/stfbench_methods"  # the frozen methods/, as the installed package is
 export PYTHONPATH=$TREE/src:$WORK/pkgs STFBENCH_PLUGINS=stfbench_methods PYTHONUNBUFFERED=1  # log lines as they happen
 RUNS=$REPO/results/runs-next
 ROB=$REPO/results/robustness-next
 cd "$WORK"  # checkpoints: $WORK/.stfbench/checkpoints
-stfbench() {
+FAILED=()
+stfbench() {  # a step that fails (a run that fails every time) is logged, and the next steps still run
     echo "$(date -u +%FT%TZ) stfbench $*"
-    "$PY" -m stfbench "$@" --preset cpu --runs "$RUNS" --tables "$WORK/tables" --no-figures
+    "$PY" -m stfbench "$@" --preset cpu --runs "$RUNS" --tables "$WORK/tables" --no-figures || FAILED+=("$1 $2")
 }
 {
     echo "$(date -u +%FT%TZ) rerun from $FULL on $(uname -m), $("$PY" -c 'from stfbench.records import numpy_simd; print(numpy_simd())')"
@@ -41,5 +45,10 @@ stfbench() {
     stfbench study synlidar
     stfbench study bridge
     stfbench robustness --out "$ROB"  # scores any run whose scoring a stop cut short; the table
-    echo "$(date -u +%FT%TZ) STUDY COMPLETE"
+    if [ ${#FAILED[@]} -eq 0 ]; then
+        echo "$(date -u +%FT%TZ) STUDY COMPLETE"
+    else
+        echo "$(date -u +%FT%TZ) STUDY INCOMPLETE: ${FAILED[*]} failed (see above); run again after a fix"
+    fi
 } >> "$WORK/log.txt" 2>&1
+[ ${#FAILED[@]} -eq 0 ]

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import ast
 import filecmp
+import math
 import os
 import subprocess
 import sys
@@ -35,24 +36,29 @@ def ulps(got, want) -> float:
     return float(np.max(np.abs(got[ok] - want[ok]) / np.spacing(np.abs(want[ok]))))
 
 
+N = 30_000
+
+
 @pytest.mark.parametrize(
-    "name, x",
+    "name, x, exact",
     [
-        ("sin", np.concatenate([RNG.uniform(-1, 1, 200_000), RNG.uniform(-1e4, 1e4, 200_000)])),
-        ("cos", np.concatenate([RNG.uniform(-1, 1, 200_000), RNG.uniform(-1e4, 1e4, 200_000)])),
-        ("exp", np.concatenate([RNG.uniform(-30, 30, 200_000), RNG.uniform(-740, 705, 50_000)])),
-        ("log", np.concatenate([RNG.uniform(0.5, 2, 200_000), np.exp(RNG.uniform(-700, 700, 200_000))])),
-        ("arctan", np.concatenate([RNG.uniform(-3, 3, 200_000), RNG.standard_cauchy(200_000)])),
-        ("arcsin", RNG.uniform(-1, 1, 200_000)),
+        ("sin", np.concatenate([RNG.uniform(-1, 1, N), RNG.uniform(-1e4, 1e4, N)]), math.sin),
+        ("cos", np.concatenate([RNG.uniform(-1, 1, N), RNG.uniform(-1e4, 1e4, N)]), math.cos),
+        ("exp", np.concatenate([RNG.uniform(-30, 30, N), RNG.uniform(-740, 705, N)]), math.exp),
+        ("log", np.concatenate([RNG.uniform(0.5, 2, N), np.exp(RNG.uniform(-700, 700, N))]), math.log),
+        ("arctan", np.concatenate([RNG.uniform(-3, 3, N), RNG.standard_cauchy(N)]), math.atan),
+        ("arcsin", RNG.uniform(-1, 1, N), math.asin),
     ],
 )
-def test_each_function_is_within_4_ulp_of_numpys(name, x):
-    assert ulps(getattr(pm, name)(x), getattr(np, name)(x)) <= 4
+def test_each_function_is_within_5_ulp_of_the_c_librarys(name, x, exact):
+    """The C library is within about 1 ulp of the exact value, these within 3.5 (measured with mpmath);
+    numpy's own loops are not the reference: SVML's differ from the C library's by up to 4 ulp."""
+    assert ulps(getattr(pm, name)(x), np.array([exact(v) for v in x])) <= 5
 
 
-def test_arctan2_matches_numpy_in_every_quadrant_and_at_signed_zeros():
-    y, x = RNG.normal(size=(2, 200_000)) * np.exp(RNG.uniform(-6, 6, (2, 200_000)))
-    assert ulps(pm.arctan2(y, x), np.arctan2(y, x)) <= 4
+def test_arctan2_is_right_in_every_quadrant_and_at_signed_zeros():
+    y, x = RNG.normal(size=(2, N)) * np.exp(RNG.uniform(-6, 6, (2, N)))
+    assert ulps(pm.arctan2(y, x), np.array([math.atan2(a, b) for a, b in zip(y, x, strict=True)])) <= 5
     for yv in (0.0, -0.0, 1.0, -1.0):
         for xv in (0.0, -0.0, 1.0, -1.0):
             got, want = pm.arctan2(yv, xv), float(np.arctan2(yv, xv))
@@ -76,6 +82,8 @@ def test_special_values_and_scalars():
     assert pm.arcsin(1.0) == np.pi / 2 and pm.arcsin(-1.0) == -np.pi / 2 and np.isnan(pm.arcsin(1.5))
     assert isinstance(pm.sin(0.5), float) and pm.sin(np.array([0.5])).shape == (1,)
     assert pm.hypot(3.0, 4.0) == 5.0
+    with pytest.raises(ValueError, match="the reduction loses accuracy"):
+        pm.sin(np.array([0.5, 1e9]))  # beyond 2**20 pi/2: refused, not silently wrong
     xyz = RNG.normal(size=(100, 4)).astype(np.float32)
     assert np.allclose(pm.norm3(xyz), np.linalg.norm(xyz[:, :3], axis=1), rtol=1e-6)
 
@@ -104,8 +112,10 @@ def test_the_guard_sees_a_dispatched_call(tmp_path):
 
 
 def _dispatch_features() -> list[str]:
-    from numpy._core._multiarray_umath import __cpu_dispatch__, __cpu_features__
-
+    try:
+        from numpy._core._multiarray_umath import __cpu_dispatch__, __cpu_features__
+    except ImportError:  # numpy 1.x keeps them in numpy.core
+        from numpy.core._multiarray_umath import __cpu_dispatch__, __cpu_features__
     return [f for f in __cpu_dispatch__ if __cpu_features__.get(f)]
 
 

@@ -339,3 +339,13 @@ def test_the_scorer_of_a_study_scores_a_table_i_run_once_and_says_when_its_check
     other = copy.deepcopy(run0)
     other["config"]["variant"] = "dropout[p=0.5]"  # an ablation's variant is not a Table I row
     assert score(other) is None
+
+    def damaged(*args, **kwargs):
+        raise RuntimeError("PytorchStreamReader failed reading zip archive")
+
+    monkeypatch.setattr(rb, "run_all", damaged)  # any failure is one line: the study it serves goes on
+    again = rb.Scorer("tiny", (1,), root / "scored", root / ".stfbench/checkpoints")
+    assert (
+        again(run1)
+        == "robustness: Dropout seed 1 not scored: RuntimeError: PytorchStreamReader failed reading zip archive"
+    )

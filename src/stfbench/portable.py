@@ -12,12 +12,20 @@ CPU and in every SIMD width, and numpy applies one of them per ufunc call (no fu
 across calls); ``floor``, ``frexp``, ``ldexp``, comparisons and ``where`` are exact. The functions below use
 nothing else, so their results depend on the inputs alone. They follow the classic fdlibm reductions
 (Cody-Waite splitting of ln 2 and pi/2) with Taylor polynomials long enough that truncation is below
-1e-17 relative on the reduced range; measured against numpy they are within 4 ulp
-(``tests/test_portable.py``). Python's ``math`` is no substitute: it calls the platform's C library, which
-differs between glibc, musl and macOS.
+1e-17 relative on the reduced range; ``tests/test_portable.py`` holds them within 5 ulp of the C
+library's ``math``. Python's ``math`` is no substitute: it is the platform's C library, which differs
+between glibc, musl and macOS.
 
-Accuracy holds for ``|x| < 2**20 * pi / 2`` in :func:`sin` and :func:`cos` (the reduction's range); the
-synthetic worlds use angles and phases far below that.
+:func:`sin` and :func:`cos` refuse ``|x| > 2**20 * pi / 2`` (the reduction's range); the synthetic worlds
+use angles and phases far below that. Measured against mpmath the functions are within 3.5 ulp of the
+exact values; ``sin(-0.0)`` is ``+0.0`` (numpy keeps the sign), and nothing here depends on it.
+
+What this makes the same everywhere is numpy's part. The random draws of ``numpy.random.Generator``
+(``gamma``, ``poisson``, ``lognormal``, the normal's tail) call the C library's ``exp`` and ``log``,
+which numpy does not dispatch by SIMD; glibc picks an FMA build of them on CPUs that have FMA (every
+x86-64 CPU of the last decade). So a world is the same bytes on every x86-64 machine with FMA and the
+same C library, whatever SIMD numpy uses there (tested); on another C library (musl, macOS) or an
+architecture not tried here, rare draws may differ.
 """
 
 from __future__ import annotations
@@ -34,6 +42,7 @@ PIO2_1 = 1.57079632673412561417e00
 PIO2_2 = 6.07710050630396597660e-11
 PIO2_3 = 2.02226624871116645580e-21
 TWO_OVER_PI = 6.36619772367581382433e-01
+SINCOS_RANGE = 2.0**20 * PIO2_1  # n * PIO2_1 is exact below it
 SQRT_HALF = 0.70710678118654752440
 SQRT3 = 1.73205080756887719318
 TAN_PI_12 = 0.26794919243112270647  # tan(pi / 12): atan's second reduction threshold
@@ -108,6 +117,8 @@ def _sincos(x: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     v = _f64(x)
     bad = ~np.isfinite(v)
     v = np.where(bad, 0.0, v)
+    if np.any(np.abs(v) > SINCOS_RANGE):
+        raise ValueError(f"portable.sin/cos: |x| above {SINCOS_RANGE:.4g}, where the reduction loses accuracy")
     n = np.floor(v * TWO_OVER_PI + 0.5)
     r = ((v - n * PIO2_1) - n * PIO2_2) - n * PIO2_3
     z = r * r

@@ -370,8 +370,11 @@ def numpy_simd() -> str:
     the synthetic worlds do not (:mod:`stfbench.portable`)."""
     try:
         from numpy._core._multiarray_umath import __cpu_baseline__, __cpu_dispatch__, __cpu_features__
-    except ImportError:  # a numpy that moved its tables
-        return "unknown"
+    except ImportError:
+        try:  # numpy 1.x
+            from numpy.core._multiarray_umath import __cpu_baseline__, __cpu_dispatch__, __cpu_features__
+        except ImportError:  # a numpy that moved its tables
+            return "unknown"
     found = [f for f in __cpu_dispatch__ if __cpu_features__.get(f)]
     return "+".join([*__cpu_baseline__[-1:], *found]) or "none"
 

@@ -496,7 +496,14 @@ class Scorer:
             run_all(todo, tree, digest, progress=self.progress)
         except StfbenchError as err:
             return f"robustness: {what} not scored: {err}"
-        return f"robustness: wrote {todo[0].record} ({time.perf_counter() - t0:.0f} s)" if todo else None
+        except Exception as err:  # a damaged checkpoint, a full disk: said, and the study goes on
+            return f"robustness: {what} not scored: {type(err).__name__}: {err}"
+        if not todo:
+            return None
+        standing = _standing(todo[0].record)
+        if standing is None or not _of(standing, run, digest):  # another process holds it (run_all said so)
+            return None
+        return f"robustness: wrote {todo[0].record} ({time.perf_counter() - t0:.0f} s)"
 
     def tree(self) -> tuple[CorruptedTree, str]:
         if self._tree is None:
