@@ -10,6 +10,11 @@
 # are scored on the corrupted tree as each one finishes (`study compare --robustness`), while its
 # checkpoint is on this machine: checkpoints are not committed. WORK (default ~/.cache/stfbench-rerun)
 # holds the worktree, the checkpoints and log.txt, which ends with STUDY COMPLETE.
+#
+# To leave it running:  set -m; setsid nohup bash results/rerun.sh COMMIT WORK > /dev/null 2>&1 < /dev/null &
+# (`set -m` first: a script's background commands otherwise start with SIGINT ignored, and Python keeps
+# it so). To stop it: kill -INT -- -PGID (its process group): each run stops after its current step and
+# keeps its checkpoint; the same command resumes.
 set -euo pipefail
 COMMIT=${1:?usage: bash results/rerun.sh COMMIT [WORK]}
 REPO=$(cd "$(dirname "$0")/.." && pwd)
