@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 from stfbench import portable as pm
+from stfbench.records import numpy_cpu_targets
 
 SRC = Path(pm.__file__).resolve().parent
 #: the modules whose results become files (worlds, corrupted trees) and so digests and record keys
@@ -81,6 +82,10 @@ def test_special_values_and_scalars():
     assert np.isnan(pm.log(-1.0)) and np.isnan(pm.exp(np.nan)) and np.isnan(pm.sin(np.inf))
     assert pm.arcsin(1.0) == np.pi / 2 and pm.arcsin(-1.0) == -np.pi / 2 and np.isnan(pm.arcsin(1.5))
     assert isinstance(pm.sin(0.5), float) and pm.sin(np.array([0.5])).shape == (1,)
+    x = RNG.uniform(-40, 40, 1000)
+    s, c = pm.sincos(x)
+    assert np.array_equal(s, pm.sin(x)) and np.array_equal(c, pm.cos(x))  # one reduction, the same bits
+    assert pm.sincos(0.5) == (pm.sin(0.5), pm.cos(0.5))
     assert pm.hypot(3.0, 4.0) == 5.0
     with pytest.raises(ValueError, match="the reduction loses accuracy"):
         pm.sin(np.array([0.5, 1e9]))  # beyond 2**20 pi/2: refused, not silently wrong
@@ -112,11 +117,8 @@ def test_the_guard_sees_a_dispatched_call(tmp_path):
 
 
 def _dispatch_features() -> list[str]:
-    try:
-        from numpy._core._multiarray_umath import __cpu_dispatch__, __cpu_features__
-    except ImportError:  # numpy 1.x keeps them in numpy.core
-        from numpy.core._multiarray_umath import __cpu_dispatch__, __cpu_features__
-    return [f for f in __cpu_dispatch__ if __cpu_features__.get(f)]
+    targets = numpy_cpu_targets()
+    return targets[1] if targets else []
 
 
 @pytest.mark.skipif(not _dispatch_features(), reason="numpy dispatches to nothing beyond its baseline on this CPU")

@@ -113,7 +113,7 @@ def power(x: ArrayLike, p: float) -> NDArray[np.float64] | float:
 
 def _sincos(x: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """sin and cos: n = round(2x / pi), r = x - n pi/2 in three parts, then Taylor on |r| <= pi/4 (to r**19
-    and r**20: truncation below 1e-19) and the quadrant n mod 4."""
+    and r**20: truncation below 1e-19) and the quadrant n mod 4 (one reduction serves both)."""
     v = _f64(x)
     bad = ~np.isfinite(v)
     v = np.where(bad, 0.0, v)
@@ -128,6 +128,12 @@ def _sincos(x: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     sin = np.where(q == 0, s, np.where(q == 1, c, np.where(q == 2, -s, -c)))
     cos = np.where(q == 0, c, np.where(q == 1, -s, np.where(q == 2, -c, s)))
     return np.where(bad, np.nan, sin), np.where(bad, np.nan, cos)
+
+
+def sincos(x: ArrayLike) -> tuple[NDArray[np.float64] | float, NDArray[np.float64] | float]:
+    """(sin x, cos x) from one reduction: the same bits as :func:`sin` and :func:`cos`, half the work."""
+    s, c = _sincos(x)
+    return _out(s, x), _out(c, x)
 
 
 def sin(x: ArrayLike) -> NDArray[np.float64] | float:

@@ -363,20 +363,28 @@ def environment(device: str, threads: int) -> dict[str, Any]:
     }
 
 
-def numpy_simd() -> str:
-    """numpy's baseline and the SIMD targets it dispatches to on this CPU, ``X86_V2+X86_V3`` (its
-    ``np.show_runtime`` reads the same tables): ``np.sin`` and the like pick their loop by it, so the
-    training-side numpy arithmetic (augmentation) differs between, say, AVX2 and AVX-512 machines;
-    the synthetic worlds do not (:mod:`stfbench.portable`)."""
+def numpy_cpu_targets() -> tuple[list[str], list[str]] | None:
+    """numpy's compiled-in baseline and the SIMD targets beyond it that it dispatches to on this CPU (the
+    tables ``np.show_runtime`` reads), or None for a numpy that moved them."""
     try:
         from numpy._core._multiarray_umath import __cpu_baseline__, __cpu_dispatch__, __cpu_features__
     except ImportError:
         try:  # numpy 1.x
             from numpy.core._multiarray_umath import __cpu_baseline__, __cpu_dispatch__, __cpu_features__
-        except ImportError:  # a numpy that moved its tables
-            return "unknown"
-    found = [f for f in __cpu_dispatch__ if __cpu_features__.get(f)]
-    return "+".join([*__cpu_baseline__[-1:], *found]) or "none"
+        except ImportError:
+            return None
+    return list(__cpu_baseline__), [f for f in __cpu_dispatch__ if __cpu_features__.get(f)]
+
+
+def numpy_simd() -> str:
+    """numpy's baseline and the SIMD targets it dispatches to on this CPU, ``X86_V2+X86_V3``: ``np.sin``
+    and the like pick their loop by it, so the training-side numpy arithmetic (augmentation) differs
+    between, say, AVX2 and AVX-512 machines; the synthetic worlds do not (:mod:`stfbench.portable`)."""
+    targets = numpy_cpu_targets()
+    if targets is None:
+        return "unknown"
+    baseline, found = targets
+    return "+".join([*baseline[-1:], *found]) or "none"
 
 
 def plugin_digests() -> dict[str, str]:

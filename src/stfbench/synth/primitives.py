@@ -54,7 +54,7 @@ class Box(Primitive):
         return self.cx, self.cy, pm.hypot(self.hx, self.hy), self.cz - self.hz, self.cz + self.hz
 
     def _local(self, o, d):
-        c, s = np.float32(pm.cos(self.yaw)), np.float32(pm.sin(self.yaw))
+        s, c = (np.float32(v) for v in pm.sincos(self.yaw))
         px, py, pz = o[0] - self.cx, o[1] - self.cy, o[2] - self.cz
         origin = (c * px + s * py, -s * px + c * py, pz)
         return origin, (c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1], d[:, 2])

@@ -234,7 +234,8 @@ class _Builder:
         self._part(x, y, -0.1 * L, 0.28 * L, 0.45 * W, 0.28 * H, 0.2 + 0.45 * H + 0.26 * H, yaw, kind, inst, rho)
 
     def _part(self, x, y, along, hx, hy, hz, z, yaw, kind, inst, rho):
-        self.box(x + along * pm.cos(yaw), y + along * pm.sin(yaw), z, hx, hy, hz, kind, yaw, inst, rho)
+        s, c = pm.sincos(yaw)
+        self.box(x + along * c, y + along * s, z, hx, hy, hz, kind, yaw, inst, rho)
 
     def truck(self, x, y, yaw, moving=False):
         if not self.clear_of_ego(x, y, 5.5):

@@ -98,8 +98,9 @@ class Sensor:
         offsets = np.radians(rng.uniform(-self.azimuth_offset_deg, self.azimuth_offset_deg, self.rows))
         az = 2 * np.pi * np.arange(self.columns) / self.columns + offsets[:, None]
         el = self.elevations[:, None]
-        cos_el, sin_el = pm.cos(el), pm.sin(el)
-        d = np.stack([cos_el * pm.cos(az), cos_el * pm.sin(az), np.broadcast_to(sin_el, az.shape)], -1)
+        sin_el, cos_el = pm.sincos(el)
+        sin_az, cos_az = pm.sincos(az)
+        d = np.stack([cos_el * cos_az, cos_el * sin_az, np.broadcast_to(sin_el, az.shape)], -1)
         d = d.astype(np.float32)
         d.flags.writeable = False
         return d
