@@ -328,13 +328,14 @@ def test_the_scorer_of_a_study_scores_a_table_i_run_once_and_says_when_its_check
     run1 = json.loads((runs / "dropout/seed1.json").read_text())
     score = rb.Scorer("tiny", (0,), root / "scored", root / ".stfbench/checkpoints")
     assert score(run1) is None  # seed 1 is not a scored seed
-    assert score(run0).startswith("robustness: wrote ") and score(run0) is None  # scored once
+    said = score(run0)
+    assert said.line.startswith("robustness: wrote ") and not said.failed and score(run0) is None  # scored once
     made = rb.read_robustness(root / "scored/synthetic-kitti-c/tiny/dropout/seed0.json")
     standing = rb.read_robustness(root / "results/robustness/synthetic-kitti-c/tiny/dropout/seed0.json")
     assert made["levels"] == standing["levels"]  # as `stfbench robustness` scores it
     gone = rb.Scorer("tiny", (1,), root / "scored", root / "none")
     said = gone(run1)
-    assert said.startswith("robustness: Dropout seed 1 not scored") and "is not here" in said
+    assert said.failed and said.line.startswith("robustness: Dropout seed 1 not scored") and "is not here" in said.line
     assert not (root / "scored/synthetic-kitti-c/tiny/dropout/seed1.json").exists()
     other = copy.deepcopy(run0)
     other["config"]["variant"] = "dropout[p=0.5]"  # an ablation's variant is not a Table I row
@@ -345,7 +346,6 @@ def test_the_scorer_of_a_study_scores_a_table_i_run_once_and_says_when_its_check
 
     monkeypatch.setattr(rb, "run_all", damaged)  # any failure is one line: the study it serves goes on
     again = rb.Scorer("tiny", (1,), root / "scored", root / ".stfbench/checkpoints")
-    assert (
-        again(run1)
-        == "robustness: Dropout seed 1 not scored: RuntimeError: PytorchStreamReader failed reading zip archive"
+    assert again(run1) == rb.Said(
+        "robustness: Dropout seed 1 not scored: RuntimeError: PytorchStreamReader failed reading zip archive", True
     )

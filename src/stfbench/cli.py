@@ -16,6 +16,7 @@ from . import __version__
 from .datasets import DATASETS
 from .engine.stop import Interrupted
 from .errors import StfbenchError
+from .paths import CHECKPOINTS
 from .taxonomy import LABEL_MAPS
 
 
@@ -271,16 +272,15 @@ def _study(args: argparse.Namespace) -> int:
         return _dry_run(groups, args.jobs)
     report = _report
     if args.robustness:
-        from .engine.run import Request
         from .robustness import Scorer
 
-        score = Scorer(args.preset, (0, 1, 2), Path(args.robustness), Request(methods=[]).checkpoints)
+        score = Scorer(args.preset, (0, 1, 2), Path(args.robustness), CHECKPOINTS)
 
         def report(job, record, err, reused) -> None:
             _report(job, record, err, reused)
             said = score(record) if record is not None and not err else None
             if said:
-                print(said, file=sys.stderr if "not scored" in said else sys.stdout)
+                print(said.line, file=sys.stderr if said.failed else sys.stdout)
 
     failed = False
     for study in studies:
@@ -691,7 +691,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--threads", type=POSITIVE, default=1,
                      help="torch threads per run (recorded; results depend on it)")  # fmt: skip
     run.add_argument("--runs", type=FOLDER, default="results/runs", help="records folder (default results/runs)")
-    run.add_argument("--checkpoints", type=FOLDER, default=".stfbench/checkpoints", help="checkpoint folder")
+    run.add_argument("--checkpoints", type=FOLDER, default=str(CHECKPOINTS), help="checkpoint folder")
     run.add_argument("--force", action="store_true", help="rerun even where a complete record exists")
     run.add_argument("--dry-run", action="store_true", help=DRY_RUN)
     run.set_defaults(func=_run)
@@ -755,7 +755,7 @@ def build_parser() -> argparse.ArgumentParser:
     rob.add_argument("--preset", type=PRESET, default="cpu", help="whose runs (default cpu)")
     rob.add_argument("--seeds", nargs="+", type=SEED, default=[0, 1, 2], help="default 0 1 2")
     rob.add_argument("--runs", type=FOLDER, default="results/runs", help="run records folder (default results/runs)")
-    rob.add_argument("--checkpoints", type=FOLDER, default=".stfbench/checkpoints", help="checkpoint folder")
+    rob.add_argument("--checkpoints", type=FOLDER, default=str(CHECKPOINTS), help="checkpoint folder")
     rob.add_argument(
         "--out", type=FOLDER, default="results/robustness", help="robustness records (default results/robustness)"
     )

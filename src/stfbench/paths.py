@@ -5,6 +5,7 @@ Two caches exist: the synthetic trees and file digests (``$STFBENCH_CACHE``, def
 source, or numba's user cache under the same cache home). On a read-only install with an unwritable
 ``$HOME`` (containers, CI sandboxes) numba cannot cache at all and raises at import, so every command,
 ``--help`` included, would fail: there both caches move to a per-user temporary folder instead.
+Checkpoints are not a cache (a stopped run resumes from one): they go below the working directory.
 """
 
 from __future__ import annotations
@@ -15,6 +16,8 @@ import tempfile
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
+
+CHECKPOINTS = Path(".stfbench/checkpoints")  # the default checkpoint folder, below the working directory
 
 
 def _writable(folder: Path) -> bool:

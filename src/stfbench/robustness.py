@@ -39,7 +39,7 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -459,6 +459,13 @@ def run_all(
             report(job, time.perf_counter() - t0)
 
 
+class Said(NamedTuple):
+    """What :class:`Scorer` did with one run: one line, and whether it is a failure (for stderr)."""
+
+    line: str
+    failed: bool = False
+
+
 class Scorer:
     """Scores each Table I run of ``seeds`` on the default corrupted tree as soon as it is trained, while
     its checkpoint is on this machine (``stfbench study compare --robustness``): checkpoints are not
@@ -483,8 +490,8 @@ class Scorer:
         return (c["preset"] == self.preset and c["source"] == self.source and c["seed"] in self.seeds
                 and c["variant"] == c["method"] and c["method"] in self.labels)  # fmt: skip
 
-    def __call__(self, run: Mapping[str, Any]) -> str | None:
-        """Score ``run`` if it is wanted and not scored yet; one line saying what happened, or None."""
+    def __call__(self, run: Mapping[str, Any]) -> Said | None:
+        """Score ``run`` if it is wanted and not scored yet; what happened, or None when nothing did."""
         if not self.wants(run):
             return None
         label = self.labels[run["config"]["method"]]
@@ -495,15 +502,15 @@ class Scorer:
             t0 = time.perf_counter()
             run_all(todo, tree, digest, progress=self.progress)
         except StfbenchError as err:
-            return f"robustness: {what} not scored: {err}"
+            return Said(f"robustness: {what} not scored: {err}", failed=True)
         except Exception as err:  # a damaged checkpoint, a full disk: said, and the study goes on
-            return f"robustness: {what} not scored: {type(err).__name__}: {err}"
+            return Said(f"robustness: {what} not scored: {type(err).__name__}: {err}", failed=True)
         if not todo:
             return None
         standing = _standing(todo[0].record)
         if standing is None or not _of(standing, run, digest):  # another process holds it (run_all said so)
             return None
-        return f"robustness: wrote {todo[0].record} ({time.perf_counter() - t0:.0f} s)"
+        return Said(f"robustness: wrote {todo[0].record} ({time.perf_counter() - t0:.0f} s)")
 
     def tree(self) -> tuple[CorruptedTree, str]:
         if self._tree is None:
@@ -513,7 +520,7 @@ class Scorer:
 
 
 __all__ = [
-    "Scorer",
+    "Said", "Scorer",
     "DEFAULT_TREE", "Job", "clean_scans", "corruption_errors", "default_tree", "evaluate_run", "level_miou",
     "load_robustness", "mce", "mrr", "paired_differences", "plan", "read_robustness", "require_checkpoints",
     "resilience_rates", "robustness_path", "run_all", "tree_digest", "tree_name", "unscored",

@@ -22,6 +22,7 @@ from ..config import as_dict, coerce
 from ..errors import StfbenchError
 from ..formats import output_folder, remove_stale_temporaries
 from ..methods import METHODS, get_method, key_params, method_params, source_digest, variant_name
+from ..paths import CHECKPOINTS
 from ..records import (
     FORMAT,
     RecordLock,
@@ -58,7 +59,7 @@ class Request:
     jobs: int = 1
     threads: int = 1
     runs_dir: Path = Path("results/runs")
-    checkpoints: Path = Path(".stfbench/checkpoints")
+    checkpoints: Path = CHECKPOINTS
     force: bool = False
 
 
