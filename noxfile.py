@@ -1,7 +1,7 @@
 """nox sessions for stfbench. Every session runs in one shared environment (``.nox/shared``) so CPU torch
 is installed once, not once per session (``shared/reference/harness.md`` section 5).
 
-    nox -s tests      unit tests (benchmarks run once as plain tests, untimed)
+    nox -s tests      unit tests, one process per core (benchmarks run once as plain tests, untimed)
     nox -s lint       ruff check and ruff format --check
     nox -s bench      pytest-benchmark timings -> results/bench.json and results/bench.md
     nox -s main       the main job (README): the default comparison on synthetic data, quick preset
@@ -64,7 +64,10 @@ def env(session: nox.Session) -> None:
 
 @nox.session(python=False)
 def tests(session: nox.Session) -> None:
-    run(session, "pytest", "--benchmark-disable", "--durations=15", *session.posargs)
+    """The README's test command. ``-n auto --dist loadscope`` (pytest-xdist): one process per core, each
+    module's tests in one process (its module fixtures built once); ``nox -s tests -- -n 0`` runs serially."""
+    run(session, "pytest", "--benchmark-disable", "--durations=15", "-n", "auto", "--dist", "loadscope",
+        *session.posargs)  # fmt: skip
 
 
 @nox.session(python=False)

@@ -1,8 +1,13 @@
 """Shared fixtures. ``../shared`` (real sample scans, reference notes) sits beside the repository in CI;
-tests that need it skip with a clear reason in a user's clone, where it is absent."""
+tests that need it skip with a clear reason in a user's clone, where it is absent.
+
+``nox -s tests`` runs the tests in one process per core (pytest-xdist, ``--dist loadscope``: a module's
+tests stay in one process, so its module fixtures are built once); each process then gets its share of
+the cores for torch's own threads, so the processes do not oversubscribe the machine."""
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -12,6 +17,14 @@ from stfbench.scan import Scan
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED = REPO.parent / "shared"
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
+    if workers > 1:
+        import torch
+
+        torch.set_num_threads(max(1, (os.cpu_count() or 1) // workers))
 
 
 def _shared(rel: str) -> Path:

@@ -82,7 +82,8 @@ def test_training_step_source_only(benchmark, batch, backbone_name):
     """The backbone's own step (two scans, one branch; rangeunet on the cpu recipe, as the interleaved
     benchmarks): what lidarweather and lga add to it is in their medians."""
     one, _ = _step("source_only", batch, backbone_name, preset="cpu" if backbone_name == "rangeunet" else "ci")
-    one()
+    if not benchmark.disabled:  # a warm-up round; `nox -s tests` runs each benchmark once, untimed
+        one()
     benchmark.pedantic(one, rounds=ROUNDS[backbone_name], iterations=1)
 
 
@@ -90,7 +91,7 @@ def _interleaved(benchmark, calls, rounds):
     """Time the ``calls`` (name -> closure) in turn, once each per round; record their medians and the
     ratio of the slowest other one's to the first one's (``ratio``, ``ratio_to``, ``slowest``)."""
     times: dict[str, list[float]] = {name: [] for name in calls}
-    for call in calls.values():
+    for call in calls.values() if not benchmark.disabled else ():  # a warm-up round, when timed
         call()
 
     def each():
