@@ -339,17 +339,17 @@ def test_an_interrupted_run_resumes_to_the_same_metrics(tmp_path, ci_runs):
     def progress(label, done, total):
         if label.startswith("train"):
             calls["n"] += 1
-            if done == 25:
+            if done == 13:  # past the first checkpoint (every 10 steps) of the 20
                 signal.raise_signal(signal.SIGINT)
 
-    with pytest.raises(StfbenchError, match="interrupted after step 25 of 40.*resume"):
+    with pytest.raises(StfbenchError, match="interrupted after step 13 of 20.*resume"):
         run(request(tmp_path), progress=progress)
     assert not list((tmp_path / "runs").rglob("*.json"))  # no record for an unfinished run
     _, resumed = only(run(request(tmp_path)))
-    assert resumed["training"]["resumed_at"] == 25
+    assert resumed["training"]["resumed_at"] == 13
     assert resumed["confusion"] == ci_runs[0]["confusion"]
     assert resumed["training"]["curve"] == ci_runs[0]["training"]["curve"]
-    timing = resumed["timing"]  # the checkpoint kept the first 25 steps' seconds: the record has the whole run's
+    timing = resumed["timing"]  # the checkpoint kept the first 13 steps' seconds: the record has the whole run's
     assert timing["train_s_before_resume"] > 0 and "train_s_before_resume" not in ci_runs[0]["timing"]
     whole = timing["data_s"] + timing["train_s"] + timing["train_s_before_resume"] + timing["eval_s"]
     assert run_seconds(resumed) == pytest.approx(whole)  # the same four parts, summed in another order
@@ -453,7 +453,7 @@ def test_ctrl_c_with_two_jobs_stops_every_worker_keeps_checkpoints_and_resumes_b
     sent = time.monotonic()
     os.killpg(proc.pid, signal.SIGINT)
     _, err = proc.communicate(timeout=120)
-    stopped_in = time.monotonic() - sent  # a ci run takes 15 s alone; a loaded 2-core machine needs the margin
+    stopped_in = time.monotonic() - sent  # a ci run takes about 8 s alone; a loaded 2-core machine needs the margin
     assert stopped_in < 60 and proc.returncode == 130, (stopped_in, err, "test process SIGINT state", mine)
     assert "Traceback" not in err and "2 running job(s) stopped" in err and "no queued job was started" in err
     assert not list(runs.rglob("seed*.json")) and not list(runs.rglob(".*.lock"))  # no record, no lock left

@@ -132,8 +132,8 @@ PRESETS: Registry[Preset] = Registry.of(
             8,
             2,
             batch_size=2,
-            iterations=40,
-            checkpoint_every=20,
+            iterations=20,
+            checkpoint_every=10,
         ),
         Preset(
             "quick",
