@@ -453,7 +453,7 @@ def test_ctrl_c_with_two_jobs_stops_every_worker_keeps_checkpoints_and_resumes_b
     sent = time.monotonic()
     os.killpg(proc.pid, signal.SIGINT)
     _, err = proc.communicate(timeout=120)
-    stopped_in = time.monotonic() - sent  # a ci run takes about 8 s alone; a loaded 2-core machine needs the margin
+    stopped_in = time.monotonic() - sent  # a ci run took 15.6 s alone at 40 steps; loaded: margin
     assert stopped_in < 60 and proc.returncode == 130, (stopped_in, err, "test process SIGINT state", mine)
     assert "Traceback" not in err and "2 running job(s) stopped" in err and "no queued job was started" in err
     assert not list(runs.rglob("seed*.json")) and not list(runs.rglob(".*.lock"))  # no record, no lock left

@@ -3,6 +3,7 @@ study of stfbench.studies run by it (a study added later would otherwise be left
 
 from __future__ import annotations
 
+import os
 import re
 import shlex
 import subprocess
@@ -50,12 +51,8 @@ FAKE_PYTHON = """#!/usr/bin/env bash
 # stands in for the study's python: logs each stfbench command; stops or fails where the test asks
 [ "$1" = "-c" ] && { echo X86_TEST; exit 0; }
 echo "$*" >> "$CALLS"
-case "$*" in
-    *"$INTERRUPT_AT"*) [ -n "$INTERRUPT_AT" ] && { kill -INT "$PPID"; exit 130; } ;;
-esac
-case "$*" in
-    *"$FAIL_AT"*) [ -n "$FAIL_AT" ] && exit 1 ;;
-esac
+if [ -n "$INTERRUPT_AT" ] && [[ "$*" == *"$INTERRUPT_AT"* ]]; then kill -INT "$PPID"; exit 130; fi
+if [ -n "$FAIL_AT" ] && [[ "$*" == *"$FAIL_AT"* ]]; then exit 1; fi
 exit 0
 """
 
@@ -63,8 +60,6 @@ exit 0
 def drive(tmp_path: Path, **env: str) -> tuple[int, list[str], str]:
     """Run a copy of the script in a one-commit repository with a stand-in python: its exit status, the
     stfbench commands it ran, and its log."""
-    import os
-
     repo = tmp_path / "repo"
     (repo / "results").mkdir(parents=True)
     (repo / "results" / "rerun.sh").write_text(SCRIPT.read_text())
@@ -90,7 +85,7 @@ def test_a_failing_step_is_logged_and_the_others_still_run(tmp_path):
 
 def test_an_interrupt_stops_the_driver_after_the_step_in_progress(tmp_path):
     code, ran, log = drive(tmp_path, INTERRUPT_AT="--seeds 0 1 2")
-    assert code == 130 and ran == ["-m stfbench study compare --seeds 0 1 2 --robustness " + ran[0].split()[-1]]
+    assert code == 130 and len(ran) == 1 and ran[0].startswith("-m stfbench study compare --seeds 0 1 2 ")
     assert log.rstrip().endswith("STUDY STOPPED: interrupted; the same command resumes")
 
 

@@ -91,8 +91,9 @@ def _interleaved(benchmark, calls, rounds):
     """Time the ``calls`` (name -> closure) in turn, once each per round; record their medians and the
     ratio of the slowest other one's to the first one's (``ratio``, ``ratio_to``, ``slowest``)."""
     times: dict[str, list[float]] = {name: [] for name in calls}
-    for call in calls.values() if not benchmark.disabled else ():  # a warm-up round, when timed
-        call()
+    if not benchmark.disabled:  # a warm-up round; `nox -s tests` runs each benchmark once, untimed
+        for call in calls.values():
+            call()
 
     def each():
         for name, call in calls.items():
