@@ -186,9 +186,15 @@ def test_every_method_starts_from_the_same_backbone_and_deploys_it(tiny):
 
 
 @pytest.fixture(scope="module")
-def ci_runs(tmp_path_factory):
+def ci_root(tmp_path_factory):
+    """Where :func:`ci_runs` writes: ``a/runs`` holds seed 0's record."""
+    return tmp_path_factory.mktemp("ci")
+
+
+@pytest.fixture(scope="module")
+def ci_runs(ci_root):
     """source_only on the ci preset: seed 0 twice, seed 1 once."""
-    root = tmp_path_factory.mktemp("ci")
+    root = ci_root
     first = only(run(request(root / "a")))[1]
     second = only(run(request(root / "b")))[1]
     other = only(run(request(root / "c", seeds=[1])))[1]
@@ -873,6 +879,25 @@ def test_parallel_jobs_give_the_same_records_as_serial_runs(tmp_path, ci_runs):
     results = run(request(tmp_path, seeds=[0, 1], jobs=2))
     assert [err for _, _, err in results] == [None, None]
     assert results[0][1]["confusion"] == ci_runs[0]["confusion"]
+    assert results[1][1]["confusion"] == ci_runs[2]["confusion"]
+
+
+def test_with_jobs_the_reused_runs_are_reported_while_the_workers_train(tmp_path, ci_root, ci_runs):
+    """A report can take minutes (``study compare --robustness`` scores a reused run that lacks its
+    robustness record): it must not hold back training, so with ``--jobs`` it comes once the pool runs."""
+    import multiprocessing
+    import shutil
+
+    shutil.copytree(ci_root / "a/runs", tmp_path / "runs")  # seed 0 is done; seed 1 is the one job left
+    seen = []
+
+    def report(job, record, err, reused):
+        seen.append((job.config["seed"], reused, len(multiprocessing.active_children())))
+
+    results = run(request(tmp_path, seeds=[0, 1], jobs=2), report=report)
+    assert [err for _, _, err in results] == [None, None]
+    (_, reused, workers), (seed, trained, _) = seen
+    assert reused and workers >= 1 and (seed, trained) == (1, False)
     assert results[1][1]["confusion"] == ci_runs[2]["confusion"]
 
 

@@ -409,13 +409,17 @@ def run(
     world = init_world(request.device)
     todo, reuse, _ = _keyed(request, preset, source, target, jobs, progress)
     results: list[tuple[Job, dict[str, Any] | None, BaseException | None]] = []
-    for job, existing in reuse:
-        results.append((job, existing, None))
-        if report:
-            report(job, existing, None, True)
-    if request.jobs > 1 and world.size == 1 and len(todo) > 1:
-        results += _run_pool(request, todo, report)
+
+    def say_reused() -> None:  # a report may take minutes (a Scorer scoring a reused run): with a pool,
+        for job, existing in reuse:  # it is said once the workers have their jobs, so they train meanwhile
+            results.append((job, existing, None))
+            if report:
+                report(job, existing, None, True)
+
+    if request.jobs > 1 and world.size == 1 and (len(todo) > 1 or (todo and reuse)):
+        results += _run_pool(request, todo, report, say_reused)
     else:
+        say_reused()
         for job in todo:
             try:
                 rec, err = execute(job, request, world, progress), None
@@ -432,9 +436,10 @@ def run(
 
 
 def _run_pool(
-    request: Request, todo: list[Job], report
+    request: Request, todo: list[Job], report, submitted: Callable[[], None]
 ) -> list[tuple[Job, dict[str, Any] | None, BaseException | None]]:
-    """``todo`` in ``request.jobs`` worker processes (spawned: each one thread, its own torch)."""
+    """``todo`` in ``request.jobs`` worker processes (spawned: each one thread, its own torch);
+    ``submitted()`` is called in this process once every job is submitted."""
     import multiprocessing
     from concurrent.futures import wait
 
@@ -447,6 +452,7 @@ def _run_pool(
     try:
         with sigint_blocked():  # the workers start with SIGINT blocked, until init_worker handles it
             futures = {pool.submit(_worker, job, request): job for job in todo}
+        submitted()
         for future in as_completed(futures):
             job = futures[future]
             err = future.exception()
