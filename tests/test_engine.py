@@ -653,8 +653,9 @@ def test_runs_finishing_together_keep_each_others_cached_digests(tmp_path, monke
         assert set(later.entries) == {str(f.resolve()) for f in files}
 
 
-def test_two_processes_wanting_the_same_synthetic_tree_make_it_once(tmp_path, monkeypatch):
-    """The second (a torchrun rank, a command started beside) waits for the first, then finds it made."""
+def test_two_processes_wanting_the_same_synthetic_tree_make_it_once_and_say_so_once(tmp_path, monkeypatch, capsys):
+    """The second (a torchrun rank, a command started beside) waits for the first, then finds it made.
+    Making it is said on stderr (a log off a terminal, where the bars are hidden, says what takes minutes)."""
     import threading
 
     from stfbench.engine.data import synthetic_tree
@@ -683,6 +684,10 @@ def test_two_processes_wanting_the_same_synthetic_tree_make_it_once(tmp_path, mo
     release.set()
     first.join(30), second.join(30)
     assert len(made) == 1 and len(got) == 2 and got[0] == got[1]
+    said = capsys.readouterr().err.splitlines()
+    assert said == [
+        f"stfbench: generating the synthetic slow twin (val: 2 scans) in {made[0]} (once: later runs reuse it)"
+    ]
 
 
 def test_stale_temporaries_of_a_record_are_removed_and_files_follow_the_umask(tmp_path, tiny):

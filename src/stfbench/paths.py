@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import fcntl
 import os
+import sys
 import tempfile
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -49,6 +50,12 @@ def cache_root() -> Path:
     """The stfbench cache: ``$STFBENCH_CACHE`` if set, else ``cache_home() / "stfbench"``."""
     given = os.environ.get("STFBENCH_CACHE")
     return Path(given) if given else cache_home() / "stfbench"
+
+
+def say_generating(what: str, where: Path) -> None:
+    """One line on stderr as a cached tree starts to be generated (minutes, once): the progress bars are
+    hidden off a terminal, so a log would otherwise say nothing for that long."""
+    print(f"stfbench: generating {what} in {where} (once: later runs reuse it)", file=sys.stderr, flush=True)
 
 
 @contextmanager

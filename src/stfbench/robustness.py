@@ -105,7 +105,7 @@ def default_tree(preset: str, seed: int = 0, progress=None) -> CorruptedTree:
     corruption at every severity, written once to the cache (keyed by the scans' and the code's digests;
     a second process writing it meanwhile is told so)."""
     from .corruptions import MANIFEST, code_digest
-    from .paths import cache_root
+    from .paths import cache_root, say_generating
     from .records import RecordLock
 
     scans = clean_scans("synthetic-kitti", preset, None, progress)
@@ -113,6 +113,7 @@ def default_tree(preset: str, seed: int = 0, progress=None) -> CorruptedTree:
     root = cache_root() / f"synthetic-kitti-c-{key}"
     with RecordLock(root):
         if not (root / MANIFEST).is_file():
+            say_generating(f"the corrupted tree of {len(scans)} held-out scans ({preset})", root)
             write_tree(scans, root, seed, source="synthetic-kitti", name=DEFAULT_TREE, force=True,
                        progress=progress)  # fmt: skip
     return open_tree(root)

@@ -23,7 +23,7 @@ import numpy as np
 
 from ..datasets import DATASETS, LidarDataset
 from ..errors import StfbenchError
-from ..paths import cache_lock, cache_root
+from ..paths import cache_lock, cache_root, say_generating
 from ..scan import Scan
 from .digests import fingerprint
 from .guard import GuardedTarget
@@ -95,6 +95,8 @@ def synthetic_tree(dataset: type[LidarDataset], counts: Mapping[str, int], progr
         return out, key
     with cache_lock(out.name):  # another process making the same tree finishes it first
         if not (out / ".complete").is_file():
+            splits = ", ".join(f"{split}: {n} scans" for split, n in counts.items())
+            say_generating(f"the synthetic {dataset.format} twin ({splits})", out)
             dataset.write_synthetic(out, counts, progress)
             (out / ".complete").write_text(key)
     return out, key
