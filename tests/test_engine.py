@@ -396,6 +396,10 @@ def test_a_dry_run_says_what_would_be_reused_resumed_and_run_with_estimates_and_
     assert main(argv) == 1  # the run would stop at that checkpoint: the dry run says so, and fails
     out = capsys.readouterr().out
     assert "fail   source_only seed 1:" in out and "not a torch file" in out and "1 would fail" in out
+    assert main([*argv[:2], "dropout", *argv[3:]]) == 0  # no record of dropout: source_only's pace, said so
+    out = capsys.readouterr().out
+    assert "run    dropout seed 2: about 0 min (a guess: median of 1 record of other methods on this schedule)" in out
+    assert "(3 of them, 0.0 h, guessed from other methods' records: a method's step can cost several" in out
 
 
 def test_a_dry_runs_total_counts_a_shared_run_once_and_each_request_at_least_its_longest_run():
@@ -414,7 +418,7 @@ def test_a_dry_runs_total_counts_a_shared_run_once_and_each_request_at_least_its
     assert wall_seconds(groups, 1) == 800.0 + 100.0
 
 
-def test_run_costs_estimate_from_the_variant_then_the_method_and_never_across_schedules(tmp_path):
+def test_run_costs_estimate_from_the_variant_then_the_method_then_guess_and_never_across_schedules(tmp_path):
     from stfbench.records import FORMAT, RunCosts
 
     def write(variant: str, seed: int, train_s: float, schedule: str = "a") -> None:
@@ -431,9 +435,11 @@ def test_run_costs_estimate_from_the_variant_then_the_method_and_never_across_sc
     costs = RunCosts(tmp_path / "runs")
     config = lambda variant, schedule="a": {"method": variant.split("[")[0], "variant": variant,  # noqa: E731
                                             "schedule": {"s": schedule}}  # fmt: skip
-    assert costs.estimate(config("lga")) == (200.0, "median of 2 records of this variant")
-    assert costs.estimate(config("lga[window=512]")) == (100.0, "median of 3 records of lga's variants")
-    assert costs.estimate(config("dropout"))[0] is None  # its only record has another schedule
+    assert costs.estimate(config("lga")) == (200.0, "median of 2 records of this variant", False)
+    assert costs.estimate(config("lga[window=512]")) == (100.0, "median of 3 records of lga's variants", False)
+    guess = costs.estimate(config("dropout"))  # its only record has another schedule: the others' pace
+    assert guess == (100.0, "a guess: median of 3 records of other methods on this schedule", True)
+    assert costs.estimate(config("dropout", "c")).seconds is None  # no record of schedule c at all
 
 
 def test_ctrl_c_with_two_jobs_stops_every_worker_keeps_checkpoints_and_resumes_bit_identically(tmp_path, ci_runs):

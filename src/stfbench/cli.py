@@ -338,7 +338,10 @@ def _dry_run(groups: list[list], jobs: int) -> int:
     if known:
         hours, wall = sum(p.estimate for p in known) / 3600, wall_seconds(groups, jobs)
         unknown = f", not counting {len(todo) - len(known)} without an estimate" if len(known) < len(todo) else ""
-        print(f"About {hours:.1f} h of runs{unknown}, at the pace of the records the estimates are from: "
+        guessed = [p.estimate for p in known if p.guessed]
+        guess = (f" ({len(guessed)} of them, {sum(guessed) / 3600:.1f} h, guessed from other methods' records: "
+                 "a method's step can cost several times another's)") if guessed else ""  # fmt: skip
+        print(f"About {hours:.1f} h of runs{unknown}{guess}, at the pace of the records the estimates are from: "
               f"with --jobs {jobs}, about {wall / 3600:.1f} h.")  # fmt: skip
     return 1 if failing else 0
 

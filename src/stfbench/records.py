@@ -270,13 +270,23 @@ def run_seconds(record: dict[str, Any]) -> float | None:
     return None if cost is None else cost.fixed + cost.train
 
 
+class Estimate(NamedTuple):
+    """A run's estimated seconds (None: nothing to go by) and what they are from; ``guessed`` where they
+    are another method's pace, not this one's."""
+
+    seconds: float | None
+    basis: str
+    guessed: bool = False
+
+
 class RunCosts:
-    """The cost (:func:`run_parts`) of the complete records under a folder, by variant and by method, each
-    for one schedule, device and thread count: what ``--dry-run`` estimates a run from."""
+    """The cost (:func:`run_parts`) of the complete records under a folder, by variant, by method and by
+    schedule, each for one schedule, device and thread count: what ``--dry-run`` estimates a run from."""
 
     def __init__(self, runs_dir: Path) -> None:
         self.by_variant: dict[tuple, list[RunCost]] = {}
         self.by_method: dict[tuple, list[RunCost]] = {}
+        self.by_schedule: dict[tuple, list[RunCost]] = {}
         for path in sorted(Path(runs_dir).rglob("seed*.json")):
             record = load_record(path)
             parts = None if record is None else run_parts(record)
@@ -286,24 +296,29 @@ class RunCosts:
             key = self._key(config)
             self.by_variant.setdefault((config["variant"], *key), []).append(parts)
             self.by_method.setdefault((config["method"], *key), []).append(parts)
+            self.by_schedule.setdefault(key, []).append(parts)
 
     @staticmethod
     def _key(config: dict[str, Any]) -> tuple:
         return json.dumps(config["schedule"], sort_keys=True), config.get("device"), config.get("threads")
 
-    def estimate(self, config: dict[str, Any], share: float = 1.0) -> tuple[float | None, str]:
+    def estimate(self, config: dict[str, Any], share: float = 1.0) -> Estimate:
         """The seconds of a run of ``config`` with ``share`` of its training left: the medians of the fixed
         and the training seconds of the records of its variant (any source and target), else of its
-        method's variants, and what the estimate is from."""
+        method's variants, else (a guess: methods' steps differ, see ``nox -s bench``) of every method's
+        records of the same schedule; and what the estimate is from."""
         key = self._key(config)
-        for table, name, what in ((self.by_variant, config["variant"], "this variant"),
-                                  (self.by_method, config["method"], f"{config['method']}'s variants")):  # fmt: skip
-            parts = table.get((name, *key))
+        tables = ((self.by_variant.get((config["variant"], *key)), "this variant"),
+                  (self.by_method.get((config["method"], *key)), f"{config['method']}'s variants"),
+                  (self.by_schedule.get(key), "other methods on this schedule"))  # fmt: skip
+        for level, (parts, what) in enumerate(tables):
             if parts:
                 fixed, train = statistics.median(p.fixed for p in parts), statistics.median(p.train for p in parts)
                 plural = "s" * (len(parts) > 1)
-                return fixed + share * train, f"median of {len(parts)} record{plural} of {what}"
-        return None, "no estimate: no complete record of this method, schedule, device and threads yet"
+                guessed = level == len(tables) - 1
+                basis = f"{'a guess: ' * guessed}median of {len(parts)} record{plural} of {what}"
+                return Estimate(fixed + share * train, basis, guessed)
+        return Estimate(None, "no estimate: no complete record of this schedule, device and threads yet")
 
 
 def metrics(confusion: WeatherConfusion) -> dict[str, Any]:

@@ -342,6 +342,7 @@ class Planned:
     total: int = 0
     estimate: float | None = None
     basis: str = ""
+    guessed: bool = False  # the estimate is other methods' pace (no record of this method yet)
 
 
 def preview(
@@ -368,8 +369,9 @@ def preview(
                 planned[id(job)] = Planned(job, "fail", basis=str(err))
                 continue
             at = int(state["iteration"]) if state.get("config_hash") == job.hash else 0
-        estimate, basis = costs.estimate(job.config, (total - at) / total)
-        planned[id(job)] = Planned(job, "resume" if at else "run", at, total, estimate, basis)
+        planned[id(job)] = Planned(
+            job, "resume" if at else "run", at, total, *costs.estimate(job.config, (total - at) / total)
+        )
     return [planned[id(job)] for job in jobs]
 
 
