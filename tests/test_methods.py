@@ -717,7 +717,8 @@ def test_every_comparison_row_names_a_row_the_paper_reports():
     import json
 
     rows = {
-        r["label"] for r in json.loads((Path(__file__).parents[1] / "results/paper/table1.json").read_text())["rows"]
+        r["label"]
+        for r in json.loads((Path(__file__).parents[1] / "src/stfbench/tables/paper/table1.json").read_text())["rows"]
     }
     for name, cls in METHODS.items():
         assert cls.paper_row in rows, name

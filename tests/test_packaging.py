@@ -12,7 +12,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 
 
-def test_the_wheel_holds_every_package_and_its_cli_runs_outside_the_clone(tmp_path):
+def test_the_wheel_holds_every_package_and_the_papers_numbers_and_its_cli_runs_outside_the_clone(tmp_path):
     source = tmp_path / "source"  # a copy: setuptools would reuse a stale build/ folder of the clone
     for part in ("src", "methods"):
         shutil.copytree(REPO / part, source / part, ignore=shutil.ignore_patterns("__pycache__"))
@@ -26,6 +26,10 @@ def test_the_wheel_holds_every_package_and_its_cli_runs_outside_the_clone(tmp_pa
     core = REPO / "src/stfbench"
     on_disk = {("stfbench" / p.parent.relative_to(core)).as_posix() for p in core.rglob("__init__.py")}
     assert shipped == on_disk | {"stfbench_methods"}
+    papers = sorted(p.name for p in (core / "tables/paper").glob("*.json"))  # the published rows the tables show
+    assert len(papers) == 4 and [n for n in names if n.startswith("stfbench/tables/paper/")] == [
+        f"stfbench/tables/paper/{n}" for n in papers
+    ]
 
     site = tmp_path / "site"
     zipfile.ZipFile(wheel).extractall(site)  # a wheel of pure Python is its install tree

@@ -195,7 +195,7 @@ def test_a_table_without_the_papers_file_says_so_instead_of_dropping_its_rows_si
     import importlib
 
     module = importlib.import_module("stfbench.tables.build")  # the module, not the function it exports
-    monkeypatch.setattr(module, "PAPER_DIR", tmp_path / "nowhere")  # a pip install: no clone's results/
+    monkeypatch.setattr(module, "PAPER_DIR", tmp_path / "nowhere")  # a damaged install
     (table,) = build("compare", _study_runs(tmp_path), reps=50)
     text = render([table], "markdown")
     assert table.paper is None and "Reported by the paper" not in text
@@ -327,21 +327,23 @@ def test_the_papers_ordering_is_judged_by_adjacent_paired_differences(tmp_path):
 
 
 def test_paper_notes_flag_only_rows_that_do_not_average_to_their_miou():
-    paper = json.loads((REPO / "results/paper/table1.json").read_text())
+    paper = json.loads((REPO / "src/stfbench/tables/paper/table1.json").read_text())
     flagged = {n.split(":")[0] for n in paper_notes(paper)}
     assert "Ours" not in flagged and "PolarMix" in flagged and "Source-only" in flagged
-    assert paper_notes(json.loads((REPO / "results/paper/table2.json").read_text())) == []  # six classes only
-    t4 = json.loads((REPO / "results/paper/table4.json").read_text())
+    assert (
+        paper_notes(json.loads((REPO / "src/stfbench/tables/paper/table2.json").read_text())) == []
+    )  # six classes only
+    t4 = json.loads((REPO / "src/stfbench/tables/paper/table4.json").read_text())
     assert (len(paper_notes(paper)), len(paper_notes(t4))) == (9, 5)  # as the README says
 
 
 def test_the_published_tables_hold_what_the_paper_prints():
-    t1 = json.loads((REPO / "results/paper/table1.json").read_text())
+    t1 = json.loads((REPO / "src/stfbench/tables/paper/table1.json").read_text())
     ours = next(r for r in t1["rows"] if r["label"] == "Ours")
     assert ours["miou"] == 39.2 and ours["iou"]["car"] == 85.0 and ours["iou"]["traffic-sign"] == 40.7
-    t3 = json.loads((REPO / "results/paper/table3.json").read_text())
+    t3 = json.loads((REPO / "src/stfbench/tables/paper/table3.json").read_text())
     assert [r["label"] for r in t3["rows"]] == [r.label for r in STUDIES["components"].rows if r.paper]
-    t4 = json.loads((REPO / "results/paper/table4.json").read_text())
+    t4 = json.loads((REPO / "src/stfbench/tables/paper/table4.json").read_text())
     assert next(r for r in t4["rows"] if r["label"] == "UniMix")["miou"] == 23.4
 
 

@@ -66,7 +66,7 @@ class Study:
     fixed_rows: tuple[Row, ...] | None  # None: one row per registered method (:func:`every_method`)
     baseline: str  # label of the row differences are measured against
     columns: tuple[str, ...]  # class names shown per row (mIoU always averages all 19)
-    paper: str | None  # the file under results/paper/ with the published rows, if any
+    paper: str | None  # the file under stfbench/tables/paper/ with the published rows, if any
     target: str = "synthetic-stf"
     ordering: tuple[str, ...] = ()  # row labels in the order the paper's numbers rank them, best first
     #: the seeds ``stfbench study`` runs when none are given: those of the committed cpu study (five for

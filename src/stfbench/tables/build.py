@@ -4,7 +4,7 @@ A table has two blocks that are never mixed. *Measured*: one row per study row, 
 and sample standard deviation over seeds (:mod:`stfbench.stats`), then the paired difference in mIoU
 against the study's baseline with its 95 % hierarchical-bootstrap interval and P(improvement); a
 difference (and, in the weather table, a weather's cell) is marked only where its interval excludes
-zero. *Reported by the paper*: the published numbers of ``results/paper/tableN.json``, labelled as
+zero. *Reported by the paper*: the published numbers of ``stfbench/tables/paper/tableN.json``, labelled as
 such; where a published row's per-class IoUs do not average to its stated mIoU (by more than
 rounding, 0.1), the table says so. The LaTeX output bolds the best and underlines the second-best
 measured mean of each column, as the paper does.
@@ -42,7 +42,7 @@ from ..stats import Cell, Difference, Runs, paired_difference, paired_resilience
 from ..studies import STUDIES, Study
 from ..taxonomy import CLASS_NAMES, SHORT_NAMES, WEATHER_LABELS, WEATHERS
 
-PAPER_DIR = Path(__file__).resolve().parents[3] / "results" / "paper"
+PAPER_DIR = Path(__file__).resolve().parent / "paper"  # package data: an install has them too
 _SHORT = dict(zip(CLASS_NAMES, SHORT_NAMES, strict=True))
 
 
@@ -305,9 +305,8 @@ def build(
         ordering = [(hi, lo, paired_difference(by_label[hi], by_label[lo], ALL, protocol, reps))
                     for hi, lo in pairs if hi in by_label and lo in by_label]  # fmt: skip
         paper = _paper(study)
-        if study.paper is not None and paper is None:  # an install without the clone's results/ folder
-            notes.append(f"The paper's rows are not shown: {PAPER_DIR / study.paper}.json was not found (a clone "
-                         "of stfbench has it).")  # fmt: skip
+        if study.paper is not None and paper is None:  # a damaged install
+            notes.append(f"The paper's rows are not shown: {PAPER_DIR / study.paper}.json was not found.")
         tables.append(Table(study.name, study.title, study.columns, headers, lines, study, study_preset, protocol,
                             paper=paper, missing=missing, notes=notes, ordering=ordering,
                             references=references, resilience=_resilience(runs, base, protocol, reps)))  # fmt: skip
