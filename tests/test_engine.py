@@ -696,6 +696,30 @@ def test_two_processes_wanting_the_same_synthetic_tree_make_it_once_and_say_so_o
     ]
 
 
+def test_a_change_to_any_module_the_generator_imports_makes_new_trees_and_others_do_not(tmp_path, monkeypatch):
+    """The cache key of a synthetic world (and of a corrupted tree) covers every stfbench module their code
+    imports, function-level imports too: before, ``portable.py`` (every sin and cos of the worlds) and
+    ``geometry.py`` were left out, so a change to them would have served the old trees."""
+    import shutil
+
+    from stfbench.corruptions import code_digest as corruption_digest
+    from stfbench.engine import data, digests
+
+    copy = tmp_path / "stfbench"
+    shutil.copytree(digests.PACKAGE, copy, ignore=shutil.ignore_patterns("__pycache__"))
+    monkeypatch.setattr(digests, "PACKAGE", copy)
+    monkeypatch.setattr(data, "PACKAGE", copy)
+    files = {p.relative_to(copy).as_posix() for p in digests.code_files(["stfbench.corruptions"])}
+    assert {"portable.py", "geometry.py", "synth/weather.py", "synth/raycast.py", "formats.py"} <= files
+    before = data._generator_digest(), corruption_digest()
+    (copy / "cli.py").write_text("# not imported by the generator\n")
+    assert (data._generator_digest(), corruption_digest()) == before
+    with open(copy / "portable.py", "a") as f:
+        f.write("\n# a change to the maths every world uses\n")
+    after = data._generator_digest(), corruption_digest()
+    assert after[0] != before[0] and after[1] != before[1]
+
+
 def test_stale_temporaries_of_a_record_are_removed_and_files_follow_the_umask(tmp_path, tiny):
     from stfbench.records import config_hash, record_path
 

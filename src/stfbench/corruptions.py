@@ -77,7 +77,6 @@ no such order (a shuffled or merged one), its elevation bin in a 64-row range im
 
 from __future__ import annotations
 
-import hashlib
 import json
 import zlib
 from collections.abc import Callable, Mapping, Sequence
@@ -247,12 +246,11 @@ def scan_rng(seed: int, corruption: str, severity: str, k: int) -> np.random.Gen
 
 
 def code_digest() -> str:
-    """A digest of the code that corrupts (this module and the weather physics it reuses)."""
-    here = Path(__file__).resolve().parent
-    h = hashlib.sha256()
-    for f in (here / "corruptions.py", here / "synth" / "weather.py", here / "synth" / "raycast.py"):
-        h.update(f.read_bytes())
-    return h.hexdigest()[:16]
+    """A digest of the code that corrupts: this module and all it imports (the weather physics it reuses,
+    the geometry, the portable maths, the writers)."""
+    from .engine.digests import code_digest as of
+
+    return of(["stfbench.corruptions"])[:16]
 
 
 def _names(corruptions: Sequence[str] | None, severities: Sequence[str]) -> list[str]:

@@ -6,9 +6,9 @@ Each dataset class says which split a role reads (:mod:`stfbench.datasets`): the
 ``train_split`` and reports in-domain scores on its ``heldout_split``; the target is its ``eval_split``
 (SemanticSTF val, the split published numbers use; SemanticKITTI val, sequence 08) unless a split is
 given. Synthetic twins are generated once per size and cached by content hash under
-``$STFBENCH_CACHE`` (default ``~/.cache/stfbench``): the hash covers the generator's source code, so a
-change to the generator makes a new tree. A preset that uses fewer scans than a split holds takes them
-evenly spaced, in order.
+``$STFBENCH_CACHE`` (default ``~/.cache/stfbench``): the hash covers the generator's source code and
+that of every stfbench module it imports, so a change to any of it makes a new tree. A preset that
+uses fewer scans than a split holds takes them evenly spaced, in order.
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ from ..datasets import DATASETS, LidarDataset
 from ..errors import StfbenchError
 from ..paths import cache_lock, cache_root, say_generating
 from ..scan import Scan
-from .digests import fingerprint
+from .digests import PACKAGE, code_digest, fingerprint
 from .guard import GuardedTarget
 from .presets import Preset
 
@@ -73,14 +73,10 @@ def parse_spec(text: str, role: str) -> DataSpec:
 
 
 def _generator_digest() -> str:
-    """A digest of the code that writes synthetic trees (a change to it means new data)."""
-    here = Path(__file__).resolve().parents[1]
-    files = sorted((here / "synth").glob("*.py")) + [here / n for n in ("datasets.py", "formats.py", "taxonomy.py")]
-    h = hashlib.sha256()
-    for f in files:
-        h.update(f.name.encode())
-        h.update(f.read_bytes())
-    return h.hexdigest()
+    """A digest of the code that writes synthetic trees and of all it imports (a change to it means new
+    data): the synthetic worlds, the dataset writers and the label maps."""
+    synth = sorted(f"stfbench.synth.{p.stem}" for p in (PACKAGE / "synth").glob("*.py"))
+    return code_digest([*synth, "stfbench.datasets", "stfbench.formats", "stfbench.taxonomy"])
 
 
 def synthetic_tree(dataset: type[LidarDataset], counts: Mapping[str, int], progress=None) -> tuple[Path, str]:

@@ -1,7 +1,9 @@
-"""What names a run's data: a digest of the contents of every file it reads, cached per file."""
+"""What names a run's data: a digest of the contents of every file it reads, cached per file; and what
+names a cached tree before it exists: a digest of the code that writes it."""
 
 from __future__ import annotations
 
+import ast
 import hashlib
 import json
 from collections.abc import Sequence
@@ -10,6 +12,59 @@ from pathlib import Path
 from ..datasets import LidarDataset
 from ..errors import DataError, StfbenchError
 from ..paths import cache_lock, cache_root
+
+PACKAGE = Path(__file__).resolve().parents[1]  # the stfbench package folder
+
+
+def code_digest(roots: Sequence[str]) -> str:
+    """SHA-256 of the source of the stfbench modules ``roots`` (dotted names) and of every stfbench module
+    they import, at any depth, function-level imports included (:func:`code_files`): the code that writes
+    a cached tree, so that a change anywhere in it makes a new tree instead of serving the old one."""
+    h = hashlib.sha256()
+    for path in code_files(roots):
+        h.update(f"{path.relative_to(PACKAGE).as_posix()}\0".encode())
+        h.update(path.read_bytes())
+    return h.hexdigest()
+
+
+def code_files(roots: Sequence[str]) -> list[Path]:
+    """The source files of ``roots`` and of the stfbench modules they import, transitively, read from their
+    ``import`` statements (nothing is imported), sorted."""
+    found: dict[str, Path | None] = {}
+    todo = list(roots)
+    while todo:
+        name = todo.pop()
+        if name not in found:
+            found[name] = path = _module_file(name)
+            if path is not None:
+                todo.extend(_imports(name, path))
+    return sorted(p for p in found.values() if p is not None)
+
+
+def _module_file(name: str) -> Path | None:
+    """``stfbench.a.b`` -> ``a/b.py`` or ``a/b/__init__.py``; None for a name that is not a module."""
+    base = PACKAGE.joinpath(*name.split(".")[1:])
+    for path in (base.with_suffix(".py"), base / "__init__.py"):
+        if path.is_file():
+            return path
+    return None
+
+
+def _imports(name: str, path: Path) -> set[str]:
+    """The stfbench names ``path`` (module ``name``) imports: ``from ..x import y`` gives ``stfbench.x``
+    and ``stfbench.x.y`` (y may be a module); relative imports are resolved against the module's package."""
+    package = name.split(".") if path.name == "__init__.py" else name.split(".")[:-1]
+    out = set()
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Import):
+            out.update(alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            parts = package[: len(package) - node.level + 1] if node.level else []
+            base = ".".join(parts + ([node.module] if node.module else []))
+            if node.module:
+                out.add(base)
+            out.update(f"{base}.{alias.name}" for alias in node.names)
+    return {m for m in out if m.split(".")[0] == "stfbench"}
 
 
 def fingerprint(dataset: LidarDataset, indices: Sequence[int]) -> str:
