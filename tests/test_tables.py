@@ -191,6 +191,51 @@ def test_the_compare_table_keeps_published_rows_in_their_own_labelled_block(tmp_
     assert "PolarMix: the per-class IoUs average 30.07, the paper states 26.6" in published
 
 
+def test_a_rows_delta_covers_the_seeds_it_shares_with_the_baseline_and_the_table_says_which(tmp_path):
+    """A study folder with an extra seed for one row and a row of other seeds only: each Δ pairs the seeds
+    both rows have (never one row's seeds against the other's), and a note says which rows' cells and Δ
+    cover different seeds; a row with no seed in common gets no Δ, and the table still stands."""
+    import shutil
+
+    runs = _study_runs(tmp_path)
+    write(runs, record("dropout", 3, [cm(60, 10)] * 6))  # a seed the baseline lacks, far better than the rest
+    polarmix = record_path(runs, record("polarmix", 0, [cm(1, 1)])["config"]).parent
+    shutil.rmtree(polarmix)
+    write(runs, record("polarmix", 5, [cm(30, 10)] * 6))
+    (table,) = build("compare", runs, reps=100)
+    by = {line.label: line for line in table.lines}
+    assert by["Dropout"].miou.seeds == (0, 1, 2, 3) and by["Dropout"].diff.seeds == (0, 1, 2)
+    assert by["Dropout"].diff.mean == pytest.approx(0.0)  # seeds 0-2 are Source-only's own scans exactly
+    assert by["PolarMix"].diff is None
+    text = render([table], "markdown")
+    assert (
+        "Each Δ pairs a row with Source-only over the seeds both have (Source-only's cells: seeds 0, 1, 2). "
+        "Δ over 0, 1, 2, its cells over 0, 1, 2, 3: Dropout; none (no seed in common): PolarMix."
+    ) in text
+
+
+def test_the_papers_ordering_is_checked_across_a_row_not_run_and_names_it(tmp_path):
+    import shutil
+
+    runs = _study_runs(tmp_path, better=("lga", "dropout"))  # lga > dropout > source_only, both by margins
+    shutil.rmtree(record_path(runs, record("lidarweather", 0, [cm(1, 1)])["config"]).parent)  # not run yet
+    (table,) = build("compare", runs, reps=100)
+    assert [(hi, lo) for hi, lo, _ in table.ordering] == [("Ours (lga)", "Dropout"), ("Dropout", "Source-only")]
+    assert table.unordered == ["LiDARWeather"]
+    assert ("The paper's ordering Ours (lga) > Dropout > Source-only; not run yet, so not checked: LiDARWeather: "
+            "**reproduces** here") in render([table], "markdown")  # fmt: skip
+
+
+def test_a_difference_over_one_seed_is_never_marked_its_interval_covers_only_the_scans():
+    base = [record("source_only", 0, [cm(30, 10)] * 6)]
+    better = [record("lga", 0, [cm(40, 10)] * 6)]
+    d = paired_difference(runs_of("lga", better), runs_of("base", base), reps=200)
+    assert d.low > 0 and not d.significant
+    base.append(record("source_only", 1, [cm(30, 10)] * 6))
+    better.append(record("lga", 1, [cm(40, 10)] * 6))
+    assert paired_difference(runs_of("lga", better), runs_of("base", base), reps=200).significant
+
+
 def test_a_table_without_the_papers_file_says_so_instead_of_dropping_its_rows_silently(tmp_path, monkeypatch):
     import importlib
 

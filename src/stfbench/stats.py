@@ -12,7 +12,9 @@ for each drawn seed, the target scans with replacement (the same draw for method
 saw the same scans), recompute both mIoUs from the summed per-scan confusion matrices (never a mean
 of per-scan mIoUs), and average the differences. The percentile interval of ``reps`` such draws is
 reported, with ``P(improvement)``, the share of draws whose difference is above zero. A difference is
-marked only where its interval excludes zero. The generator is seeded, so tables are reproducible.
+marked only where its interval excludes zero and it spans two seeds or more: over one seed the interval
+covers the target scans alone, not the training's own randomness. The generator is seeded, so tables are
+reproducible.
 
 A record holds per-scan matrices of three *parts* (:data:`PARTS`): the target, the source's held-out
 scans (in-domain, clear) and, for a synthetic target, the clear target (the same streets before the
@@ -87,7 +89,8 @@ class Difference:
 
     @property
     def significant(self) -> bool:
-        return self.low > 0 or self.high < 0
+        """The interval excludes zero, over two seeds or more (module docstring)."""
+        return len(self.seeds) > 1 and (self.low > 0 or self.high < 0)
 
 
 @dataclass

@@ -22,8 +22,10 @@ neither credited twice nor hidden (issue #12).
 its bridge scans come from the very simulator that made the target's weather (:mod:`stfbench_methods.unimix`),
 so each of its rows holds one weather family out of the bridge, and the table shows each weather's mIoU
 against UniMix's. Where the gain on a weather needs that weather in the bridge, the row without it falls
-on that weather's column alone; the Source-only row shows the whole gain there. Every row averages the
-same three seeds (``common_seeds``).
+on that weather's column alone; the Source-only row shows the whole gain there.
+
+The ablations and the bridge average the same three seeds in every row (``common_seeds``): their
+LiDARWeather, full-adapter, Source-only and UniMix rows are Table I's runs, which have five.
 
 The target is always the STF-like val split. ``compare`` and ``synlidar`` measure differences against
 ``source_only``, the ablations against ``lidarweather`` (the pipeline the adapter is added to). Table
@@ -126,7 +128,7 @@ STUDIES: Registry[Study] = Registry.of(
             Row("Ours (W=256, K=16)", "lga", {}, paper="Ours (W=256, K=16)"),
             Row("Ours (W=512, K=8)", "lga", {"window": "512", "k": "8"}, paper="Ours (W=512, K=8)"),
             Row("Ours (W=512, K=16)", "lga", {"window": "512"}, paper="Ours (W=512, K=16)"),
-        ), "LiDARWeather", THINGS6, "table2", seeds=(0, 1, 2)),
+        ), "LiDARWeather", THINGS6, "table2", seeds=(0, 1, 2), common_seeds=True),
         Study("components", "Components: circular padding C, local window L, Drop (Table III layout)",
               "synthetic-kitti", (
             Row("LiDARWeather", "lidarweather"),
@@ -137,7 +139,7 @@ STUDIES: Registry[Study] = Registry.of(
             Row("C ✓ L ✓ Drop ✓, 8 regions of 8 m (not in the paper)", "lga", {"drops": "8", "region": "8"}),
             Row("LiDARWeather, SJ without intensity noise (not in the paper)", "lidarweather",
                 {"intensity_sigma": "0"}),
-        ), "LiDARWeather", THINGS6, "table3", seeds=(0, 1, 2)),
+        ), "LiDARWeather", THINGS6, "table3", seeds=(0, 1, 2), common_seeds=True),
         Study("synlidar", "Synthetic SynLiDAR-like -> STF-like (Table IV layout)", "synthetic-synlidar",
               None, "Source-only", CLASS_NAMES, "table4", ordering=ORDERING, seeds=(0, 1, 2),
               references=(ORACLE,)),

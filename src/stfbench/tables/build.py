@@ -116,6 +116,7 @@ class Table:
     missing: list[str] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)  # left-out records, mixed environments: said under the table
     ordering: list[tuple[str, str, Difference]] = field(default_factory=list)  # (higher, lower, higher - lower)
+    unordered: list[str] = field(default_factory=list)  # rows of the paper's ranking not in the table: unchecked
     miou_column: bool = True  # False where the columns are mIoUs themselves (by weather)
     references: list[Line] = field(default_factory=list)  # reference block: no differences (module docstring)
     resilience: list[Resilience] = field(default_factory=list)
@@ -285,6 +286,7 @@ def build(
         refs, refs_missing = load_references(study, runs_dir, study_preset, runs)
         if refs_missing:
             notes.append(f"Reference rows not run yet: {', '.join(refs_missing)}.")
+        notes += seeds_notes(runs, base)
         if kind.by_weather:
             tables.append(
                 _weather_table(kind.name, study, runs, base, refs, missing, notes, study_preset, protocol, reps)
@@ -292,7 +294,7 @@ def build(
             continue
         lines = []
         for r in runs:
-            diff = None if base is None or r is base else paired_difference(r, base, ALL, protocol, reps)
+            diff = paired_difference(r, base, ALL, protocol, reps) if _paired(r, base) else None
             lines.append(_class_line(r.label, r, study, protocol, diff=diff))
         references = [_class_line(label.format(baseline=base.label), base, study, protocol, part)
                       for part, label in REFERENCE_PARTS if base is not None and base.has(ALL, part)]  # fmt: skip
@@ -301,16 +303,46 @@ def build(
             notes.append(learned_classes(base))
         headers = tuple(_SHORT[c] for c in study.columns)
         by_label = {r.label: r for r in runs}
-        pairs = pairwise(study.ordering)  # adjacent rows of the paper's ranking
+        ranked = [label for label in study.ordering if label in by_label]  # the paper's ranking, best first
         ordering = [(hi, lo, paired_difference(by_label[hi], by_label[lo], ALL, protocol, reps))
-                    for hi, lo in pairs if hi in by_label and lo in by_label]  # fmt: skip
+                    for hi, lo in pairwise(ranked) if _paired(by_label[hi], by_label[lo])]  # fmt: skip
+        unordered = [label for label in study.ordering if label not in by_label]
         paper = _paper(study)
         if study.paper is not None and paper is None:  # a damaged install
             notes.append(f"The paper's rows are not shown: {PAPER_DIR / study.paper}.json was not found.")
         tables.append(Table(study.name, study.title, study.columns, headers, lines, study, study_preset, protocol,
-                            paper=paper, missing=missing, notes=notes, ordering=ordering,
+                            paper=paper, missing=missing, notes=notes, ordering=ordering, unordered=unordered,
                             references=references, resilience=_resilience(runs, base, protocol, reps)))  # fmt: skip
     return tables
+
+
+def _paired(r: Runs, base: Runs | None) -> bool:
+    """Whether ``r`` gets a difference against ``base``: another row, with a seed in common."""
+    return base is not None and r is not base and bool(set(r.seeds) & set(base.seeds))
+
+
+def seeds_notes(runs: list[Runs], base: Runs | None) -> list[str]:
+    """Where a row's seeds are not the baseline's, its cells and its Δ cover different seeds (a Δ pairs
+    the seeds both have): one note naming those rows and the seeds of their Δ; none when all agree."""
+    if base is None:
+        return []
+    odd = [r for r in runs if r is not base and set(r.seeds) != set(base.seeds)]
+    if not odd:
+        return []
+
+    def seeds(values) -> str:
+        return ", ".join(map(str, sorted(values)))
+
+    groups: dict[str, list[str]] = {}
+    for r in odd:
+        common = set(r.seeds) & set(base.seeds)
+        own = "" if common == set(r.seeds) else f", its cells over {seeds(r.seeds)}"
+        groups.setdefault(f"over {seeds(common)}{own}" if common else "none (no seed in common)", []).append(r.label)
+    said = "; ".join(f"{how}: {', '.join(labels)}" for how, labels in groups.items())
+    return [
+        f"Each Δ pairs a row with {base.label} over the seeds both have ({base.label}'s cells: seeds "
+        f"{seeds(base.seeds)}). Δ {said}."
+    ]
 
 
 def learned_classes(base: Runs) -> str:
@@ -336,7 +368,7 @@ def _resilience(runs: list[Runs], base: Runs | None, protocol: str, reps: int) -
         return []
     out = []
     for r in runs:
-        paired = base is not None and r is not base
+        paired = _paired(r, base)
 
         def diff(reference: str, r=r, paired=paired) -> Difference | None:
             if not paired or not (r.has(ALL, reference) and base.has(ALL, reference)):
@@ -356,7 +388,7 @@ def _weather_table(name, study, runs, base, refs, missing, notes, preset, protoc
     lines, drops = [], []
     for r in runs:
         cells = {w: r.miou(w, protocol) for w in columns}
-        marks = {} if base is None or r is base else {w: paired_difference(r, base, w, protocol, reps) for w in columns}
+        marks = {w: paired_difference(r, base, w, protocol, reps) for w in columns} if _paired(r, base) else {}
         lines.append(Line(r.label, r.variant, cells, cells[ALL], marks.get(ALL), marks))
         drop = {w: weather_drop(r, w, protocol, reps) for w in columns}
         if drop[ALL][0].n:  # the run has a clear target (a weather without scans shows none)

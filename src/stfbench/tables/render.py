@@ -154,12 +154,15 @@ def ordering_verdict(t: Table) -> str:
 
 
 def ordering_text(t: Table) -> str:
+    """The verdict on the rows of the paper's ranking that the table has (adjacent ones compared, across a
+    row not run yet), naming the rows it could not check."""
     chain = " > ".join([t.ordering[0][0], *[lo for _, lo, _ in t.ordering]])
     pairs = "; ".join(f"{hi} − {lo}: {d.mean:+.2f} [{d.low:+.2f}, {d.high:+.2f}], P(>0) {d.p_improvement:.2f}"
                       for hi, lo, d in t.ordering)  # fmt: skip
+    unchecked = f"; not run yet, so not checked: {', '.join(t.unordered)}" if t.unordered else ""
     return (
-        f"The paper's ordering {chain}: **{ordering_verdict(t)}** here (paired differences of adjacent "
-        f"rows, 95 % bootstrap intervals: {pairs})."
+        f"The paper's ordering {chain}{unchecked}: **{ordering_verdict(t)}** here (paired differences of "
+        f"adjacent rows, 95 % bootstrap intervals: {pairs})."
     )
 
 
@@ -382,6 +385,7 @@ def as_json(tables: list[Table]) -> dict[str, Any]:
                 "paper_ordering": {
                     "verdict": ordering_verdict(t),
                     "pairs": [{"higher": hi, "lower": lo, "difference": diff(d)} for hi, lo, d in t.ordering],
+                    "not_checked": t.unordered,
                 }
                 if t.ordering
                 else None,
