@@ -226,6 +226,22 @@ def test_the_papers_ordering_is_checked_across_a_row_not_run_and_names_it(tmp_pa
             "**reproduces** here") in render([table], "markdown")  # fmt: skip
 
 
+def test_an_undefined_iou_is_a_dash_in_the_text_and_null_in_strict_json(tmp_path):
+    """Under the mmdet3d protocol a class absent from the scans and never predicted has no IoU: the text
+    formats show "-" (not "nan") and the JSON holds null (JSON has no NaN; strict parsers refuse it)."""
+    (table,) = build("compare", _study_runs(tmp_path), protocol="mmdet3d", reps=50)
+    assert not table.lines[0].cells["motorcycle"].defined  # the scans hold classes 0, 8 and 9 only
+    row = next(r for r in render([table], "markdown").splitlines() if r.startswith("| Source-only"))
+    assert "nan" not in row and row.split("|")[4].strip() == "-"  # | label | car | bicycle | motorcycle
+    assert "nan" not in render([table], "latex").lower()
+
+    def refuse(constant):
+        raise ValueError(f"not JSON: {constant}")
+
+    data = json.loads(render([table], "json"), parse_constant=refuse)
+    assert data["tables"][0]["measured"][0]["cells"]["motorcycle"]["mean"] is None
+
+
 def test_a_difference_over_one_seed_is_never_marked_its_interval_covers_only_the_scans():
     base = [record("source_only", 0, [cm(30, 10)] * 6)]
     better = [record("lga", 0, [cm(40, 10)] * 6)]

@@ -72,6 +72,12 @@ class Cell:
         return float(np.mean(self.values)) if self.values else math.nan
 
     @property
+    def defined(self) -> bool:
+        """Whether there is a mean to show: some seeds, none undefined (under the ``mmdet3d`` protocol a
+        class absent from the scans and never predicted has no IoU)."""
+        return self.n > 0 and not math.isnan(self.mean)
+
+    @property
     def sd(self) -> float:
         return float(np.std(self.values, ddof=1)) if self.n > 1 else math.nan
 

@@ -21,7 +21,7 @@ FORMATS = ("markdown", "latex", "csv", "json")
 
 
 def _pm(cell: Cell) -> str:
-    if not cell.n:
+    if not cell.defined:
         return "-"
     return f"{cell.mean:.1f}" if math.isnan(cell.sd) else f"{cell.mean:.1f} ± {cell.sd:.1f}"
 
@@ -119,7 +119,7 @@ def resilience_note(t: Table) -> str:
 
 
 def _ratio(cell: Cell) -> str:
-    if not cell.n:
+    if not cell.defined:
         return "-"
     return f"{cell.mean:.3f}" if math.isnan(cell.sd) else f"{cell.mean:.3f} ± {cell.sd:.3f}"
 
@@ -206,12 +206,12 @@ def latex(tables: list[Table]) -> str:
             cells = []
             for c in cols:
                 cell = line.miou if c == "mIoU" else line.cells[c]
-                v = f"{cell.mean:.1f}" if cell.n else "-"
-                if cell.n and rank[c] and round(cell.mean, 1) == rank[c][0]:
+                v = f"{cell.mean:.1f}" if cell.defined else "-"
+                if cell.defined and rank[c] and round(cell.mean, 1) == rank[c][0]:
                     v = rf"\textbf{{{v}}}"
-                elif cell.n and rank[c] and round(cell.mean, 1) == rank[c][1] and rank[c][1] > 0:
+                elif cell.defined and rank[c] and round(cell.mean, 1) == rank[c][1] and rank[c][1] > 0:
                     v = rf"\underline{{{v}}}"
-                if cell.n > 1:
+                if cell.defined and cell.n > 1:
                     v += rf"{{\scriptsize$\pm${cell.sd:.1f}}}"
                 cells.append(v)
             d = line.diff
@@ -268,7 +268,7 @@ def latex(tables: list[Table]) -> str:
 
 
 def _tex_cell(cell: Cell) -> str:
-    if not cell.n:
+    if not cell.defined:
         return "-"
     return f"{cell.mean:.1f}" + (rf"{{\scriptsize$\pm${cell.sd:.1f}}}" if cell.n > 1 else "")
 
@@ -301,6 +301,17 @@ def _tex(s: str) -> str:
     ):
         s = s.replace(a, b)
     return s
+
+
+def _nulls(value: Any) -> Any:
+    """``value`` with every NaN as None: JSON has no NaN (an undefined IoU, a difference with no draws)."""
+    if isinstance(value, float) and math.isnan(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _nulls(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_nulls(v) for v in value]
+    return value
 
 
 def as_json(tables: list[Table]) -> dict[str, Any]:
@@ -480,7 +491,7 @@ def render(tables: list[Table], fmt: str, reported: bool = True) -> str:
     if fmt not in FORMATS:
         raise StfbenchError(f"--format {fmt!r}: expected one of {', '.join(FORMATS)}")
     if fmt == "json":
-        return json.dumps(as_json(tables), indent=1, ensure_ascii=False) + "\n"
+        return json.dumps(_nulls(as_json(tables)), indent=1, ensure_ascii=False, allow_nan=False) + "\n"
     return {"markdown": markdown, "latex": latex, "csv": csv_text}[fmt](tables)
 
 

@@ -24,7 +24,7 @@ import numpy as np
 from ..errors import StfbenchError
 from ..stats import Cell, Difference
 from ..studies import STUDIES, Study
-from .render import _pm, _tex_block, seeds_text
+from .render import _nulls, _pm, _tex_block, seeds_text
 
 NAME = "robustness"
 LABELS = {"fog": "Fog", "wet_ground": "Wet ground", "snow": "Snow", "motion_blur": "Motion blur",
@@ -295,7 +295,7 @@ def render(t: RobustnessTable, fmt: str) -> str:
     if fmt not in FORMATS:
         raise StfbenchError(f"--format {fmt!r}: expected one of {', '.join(FORMATS)}")
     if fmt == "json":
-        return json.dumps(as_json(t), indent=1, ensure_ascii=False) + "\n"
+        return json.dumps(_nulls(as_json(t)), indent=1, ensure_ascii=False, allow_nan=False) + "\n"
     return {"markdown": markdown, "latex": latex, "csv": csv_text}[fmt](t)
 
 
