@@ -18,14 +18,17 @@ is installed once, not once per session (``shared/reference/harness.md`` section
 Options after ``--`` go to the ``stfbench`` command of the session, for example
 ``nox -s compare -- --preset quick --seeds 0 1 2``.
 
-The torch requirement defaults to ``torch==2.13.0``, the CPU build on this project's machines; set
-``STFBENCH_TORCH`` (for example ``STFBENCH_TORCH=torch``) to install another one.
+The torch requirement defaults to ``torch==2.13.0``, the CPU build on this project's machines (their pip
+configuration offers it); set ``STFBENCH_TORCH`` to install another one: pip's arguments, split as a
+shell would (``STFBENCH_TORCH=torch``, or ``"torch==2.13.0+cpu --extra-index-url
+https://download.pytorch.org/whl/cpu"`` for the CPU build from PyTorch's index).
 """
 
 from __future__ import annotations
 
 import hashlib
 import os
+import shlex
 import sys
 from pathlib import Path
 
@@ -45,7 +48,8 @@ def shared_env(session: nox.Session) -> None:
     if not python.exists():
         session.run(sys.executable, "-m", "venv", str(ENV), external=True)
     if not stamp.exists() or stamp.read_text() != want:
-        session.run(str(python), "-m", "pip", "install", "-q", TORCH, "-e", f"{ROOT}[test,lint]", external=True)
+        session.run(str(python), "-m", "pip", "install", "-q", *shlex.split(TORCH), "-e", f"{ROOT}[test,lint]",
+                    external=True)  # fmt: skip
         stamp.write_text(want)
 
 

@@ -309,7 +309,7 @@ def test_the_readmes_plugin_runs_as_written_and_a_drop_it_does_not_log_stops_the
         plugin.write_text(text.replace('"my_method"', f'"{name}"'))
         monkeypatch.setenv("STFBENCH_PLUGINS", str(plugin))
         try:
-            runs.append(run(request(tmp_path, preset="tiny", methods=[name], sets={"weight": "0.3"})))
+            runs.append(run(request(tmp_path, preset="tiny", methods=[name], sets={"keep": "0.9"})))
         finally:
             if name in METHODS:
                 del METHODS[name]

@@ -11,10 +11,11 @@ in-domain mIoU with every class above 0 IoU (19 and 18 classes above 1 %), in 74
 another run on the machine; plain cross-entropy at width 8 (the old ``cpu``) learned 10 classes.
 
 ``cpu`` trains in float32: bfloat16 is fast only where the CPU computes it (AMX-BF16, AVX512-BF16). A
-``cpu`` step (two scans, one thread) took 0.24 s in bf16 on the AMX machine, and on an AVX2 machine
-(AMD EPYC, no AVX-512) 7.4 s in bf16 against 1.05 s in float32; a study that spans sessions may be
-handed either machine, so it runs the arithmetic every CPU does at speed. ``cpu+bf16`` (the change
-``bf16`` of :data:`CHANGES`) is the recipe as measured, for AMX machines; its records keep apart.
+``cpu`` step (two scans, one thread) took 0.45-0.48 s in bf16 on the AMX machine (the step benchmark,
+2026-12-16), and on an AVX2 machine (AMD EPYC, no AVX-512) 7.4 s in bf16 against 1.05 s in float32; a
+study that spans sessions may be handed either machine, so it runs the arithmetic every CPU does at
+speed. ``cpu+bf16`` (the change ``bf16`` of :data:`CHANGES`) is the recipe as measured, for AMX
+machines; its records keep apart.
 
 ``paper`` is the papers' recipe for GPUs on the real datasets: MinkUNet, 15 epochs, SGD lr 0.24,
 momentum 0.9, Nesterov, weight decay 1e-4, linear warm-up then cosine (LiDARWeather's released config,
