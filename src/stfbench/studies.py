@@ -34,7 +34,8 @@ III has no row with all three components off; its seven rows are the ones below,
 diagnostic row the paper does not have: lga's loss (class weights and entropy term, eqs. 4-7) on
 the SJ branch with no cues (``kappa=0``) and no drop, which separates the loss from the adapter; and two
 rows whose drop removes a share that can matter (issue #12: the paper's one 1 m cell per scan removes
-well under 1 % of the points): LiDARWeather with 8 m cells, and lga dropping 8 regions of 8 m. A last
+well under 1 % of the points): LiDARWeather with 8 m cells, and lga dropping 8 regions of 8 m, then of
+16 m (on the ``ci`` preset's 20 exploring steps 8 m cells removed 0.53 % a step, 16 m cells 7.3 %). A last
 row takes the released SJ's intensity noise away (``intensity_sigma=0``: its sigma of 1.0 on [0, 1]
 intensities saturates most jittered returns, and the range view reads intensity as a channel), to
 say how much of what SJ costs a model on its own source comes from that noise.
@@ -137,6 +138,7 @@ STUDIES: Registry[Study] = Registry.of(
             _cld(True, False, True), _cld(False, True, True), _cld(False, False, True), _cld(True, True, True),
             Row("LiDARWeather, 8 m regions (not in the paper)", "lidarweather", {"region": "8"}),
             Row("C ✓ L ✓ Drop ✓, 8 regions of 8 m (not in the paper)", "lga", {"drops": "8", "region": "8"}),
+            Row("C ✓ L ✓ Drop ✓, 8 regions of 16 m (not in the paper)", "lga", {"drops": "8", "region": "16"}),
             Row("LiDARWeather, SJ without intensity noise (not in the paper)", "lidarweather",
                 {"intensity_sigma": "0"}),
         ), "LiDARWeather", THINGS6, "table3", seeds=(0, 1, 2), common_seeds=True),
