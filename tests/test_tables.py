@@ -222,8 +222,13 @@ def test_the_papers_ordering_is_checked_across_a_row_not_run_and_names_it(tmp_pa
     (table,) = build("compare", runs, reps=100)
     assert [(hi, lo) for hi, lo, _ in table.ordering] == [("Ours (lga)", "Dropout"), ("Dropout", "Source-only")]
     assert table.unordered == ["LiDARWeather"]
-    assert ("The paper's ordering Ours (lga) > Dropout > Source-only; not run yet, so not checked: LiDARWeather: "
-            "**reproduces** here") in render([table], "markdown")  # fmt: skip
+    assert ("The paper's ordering Ours (lga) > Dropout > Source-only; not checked (not run yet, or no seed shared): "
+            "LiDARWeather: **reproduces** here") in render([table], "markdown")  # fmt: skip
+    shutil.rmtree(record_path(runs, record("dropout", 0, [cm(1, 1)])["config"]).parent)
+    write(runs, record("dropout", 5, [cm(30, 10)] * 6))  # a seed no other row has: nothing to pair it with
+    (table,) = build("compare", runs, reps=100)
+    assert [(hi, lo) for hi, lo, _ in table.ordering] == [("Ours (lga)", "Source-only")]
+    assert table.unordered == ["LiDARWeather", "Dropout"]
 
 
 def test_an_undefined_iou_is_a_dash_in_the_text_and_null_in_strict_json(tmp_path):

@@ -116,7 +116,7 @@ class Table:
     missing: list[str] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)  # left-out records, mixed environments: said under the table
     ordering: list[tuple[str, str, Difference]] = field(default_factory=list)  # (higher, lower, higher - lower)
-    unordered: list[str] = field(default_factory=list)  # rows of the paper's ranking not in the table: unchecked
+    unordered: list[str] = field(default_factory=list)  # rows of the paper's ranking not compared (not run...)
     miou_column: bool = True  # False where the columns are mIoUs themselves (by weather)
     references: list[Line] = field(default_factory=list)  # reference block: no differences (module docstring)
     resilience: list[Resilience] = field(default_factory=list)
@@ -303,10 +303,12 @@ def build(
             notes.append(learned_classes(base))
         headers = tuple(_SHORT[c] for c in study.columns)
         by_label = {r.label: r for r in runs}
-        ranked = [label for label in study.ordering if label in by_label]  # the paper's ranking, best first
+        ranked, unordered = [], []  # the paper's ranking, best first: the rows compared, the rows not
+        for label in study.ordering:
+            r = by_label.get(label)
+            (ranked if r is not None and (not ranked or _paired(by_label[ranked[-1]], r)) else unordered).append(label)
         ordering = [(hi, lo, paired_difference(by_label[hi], by_label[lo], ALL, protocol, reps))
-                    for hi, lo in pairwise(ranked) if _paired(by_label[hi], by_label[lo])]  # fmt: skip
-        unordered = [label for label in study.ordering if label not in by_label]
+                    for hi, lo in pairwise(ranked)]  # fmt: skip
         paper = _paper(study)
         if study.paper is not None and paper is None:  # a damaged install
             notes.append(f"The paper's rows are not shown: {PAPER_DIR / study.paper}.json was not found.")

@@ -159,7 +159,7 @@ def ordering_text(t: Table) -> str:
     chain = " > ".join([t.ordering[0][0], *[lo for _, lo, _ in t.ordering]])
     pairs = "; ".join(f"{hi} − {lo}: {d.mean:+.2f} [{d.low:+.2f}, {d.high:+.2f}], P(>0) {d.p_improvement:.2f}"
                       for hi, lo, d in t.ordering)  # fmt: skip
-    unchecked = f"; not run yet, so not checked: {', '.join(t.unordered)}" if t.unordered else ""
+    unchecked = f"; not checked (not run yet, or no seed shared): {', '.join(t.unordered)}" if t.unordered else ""
     return (
         f"The paper's ordering {chain}{unchecked}: **{ordering_verdict(t)}** here (paired differences of "
         f"adjacent rows, 95 % bootstrap intervals: {pairs})."
