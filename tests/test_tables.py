@@ -327,6 +327,24 @@ def test_resilience_tells_learning_the_source_faster_from_resisting_the_weather(
     assert "target / in-domain" in render([table], "markdown")
 
 
+def test_the_clear_target_ratio_draws_each_street_once_for_both_parts():
+    """Target scan j is clear-target scan j after the weather: a bootstrap draw of streets counts a street
+    in both terms of target / clear target. Two methods the weather costs nothing on any street keep a
+    ratio of exactly 1 in every draw, however much the streets differ, so their difference is 0 with no
+    spread; drawn apart, the streets' spread would have widened the interval."""
+    from stfbench.stats import paired_resilience_difference
+
+    def runs(label, method, correct):
+        scans = [cm(c, 10) for c in correct]  # streets from easy to hard
+        return runs_of(label, [record(method, s, scans, clear=scans, in_domain=[cm(50, 5)] * 2) for s in range(3)])
+
+    lga, base = runs("lga", "lga", [60, 40, 20, 5, 2, 1]), runs("base", "source_only", [30, 25, 8, 3, 2, 1])
+    d = paired_resilience_difference(lga, base, "clear_target", reps=300)
+    assert (d.mean, d.low, d.high) == (0.0, 0.0, 0.0)
+    in_domain = paired_resilience_difference(lga, base, "in_domain", reps=300)
+    assert in_domain.high > in_domain.low  # target and held-out source scans: different scans, drawn apart
+
+
 def test_each_weathers_drop_is_measured_from_the_clear_target_over_the_same_streets(tmp_path):
     from stfbench.stats import weather_drop
 
@@ -353,6 +371,8 @@ def test_the_weather_table_shows_each_weathers_drop(tmp_path):
     assert not any(line.cells["dense_fog"].n for line in table.drops)  # no dense-fog scan: no number
     assert [line.label for line in table.references] == ["Oracle (STF-like train split, labelled)"]
     assert "drop from the clear target" in render([table], "markdown")
+    drop = json.loads(render([table], "json"))["tables"][0]["weather_drops"][0]["intervals"]["snow"]
+    assert drop["ci95"][1] < 0 and "p_improvement" not in drop  # a change the weather makes, not a method's gain
 
 
 def test_the_bridge_check_shows_where_unimixs_gain_needs_a_weather_in_its_bridge(tmp_path):

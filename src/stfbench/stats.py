@@ -23,8 +23,11 @@ weather). Two statistics are built on them (issue #12):
 * *Resilience* ``rho_ref(k) = mIoU_target(k) / mIoU_ref(k)`` per seed, ``ref`` the in-domain or the
   clear-target part: a method that only learns the source better keeps its ratio, one that resists the
   weather raises it. Its paired difference against the baseline, ``mean_k rho_m(k) - rho_b(k)`` (in ratio
-  units), is bootstrapped as above with the seeds drawn once and the target scans and the reference scans
-  drawn each on their own (both shared by method and baseline).
+  units), is bootstrapped as above with the seeds drawn once and the scans shared by method and
+  baseline. Against the in-domain part the target scans and the held-out source scans are drawn each on
+  their own; against the clear target a drawn street counts in both parts (target scan ``j`` is
+  clear-target scan ``j`` after the weather), so the ratio's interval holds the weather's effect and
+  not the spread between streets.
 * *Weather drop* ``mIoU_w(target) - mIoU(clear target over the same streets)`` per seed: target scan
   ``j`` is clear-target scan ``j`` after the weather, so the pair differs by the weather alone; it is
   bootstrapped over seeds and streets, each drawn street counting in both terms.
@@ -201,6 +204,17 @@ def paired_resilience_difference(
 ) -> Difference:
     """``rho_method - rho_baseline`` over the common seeds, in ratio units (module docstring)."""
     common = _common(method, baseline, ("target", reference))
+    if reference == "clear_target":
+        streets = [[r.streets(k) for k in common] for r in (method, baseline)]
+        if all(len(t) for pairs in streets for t, _ in pairs):  # every target scan has its clear street
+            # one group, so one draw of streets: method target, method clear, baseline target, baseline clear
+            group = [iou_counts(np.stack([pair[i] for pair in pairs])) for pairs in streets for i in (0, 1)]
+
+            def by_street(m):
+                with np.errstate(invalid="ignore", divide="ignore"):
+                    return m[0][0] / m[0][1] - m[0][2] / m[0][3]
+
+            return bootstrap_counts([group], by_street, protocol, False, reps, seed, common)
     groups = [[iou_counts(np.stack([r.matrices(k, ALL, part) for k in common])) for r in (method, baseline)]
               for part in ("target", reference)]  # fmt: skip
 

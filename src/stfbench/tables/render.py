@@ -337,6 +337,12 @@ def as_json(tables: list[Table]) -> dict[str, Any]:
             }
         )
 
+    def drop(d: Difference | None) -> dict[str, Any] | None:
+        """A weather's drop from the clear target is a change, not a comparison of methods: no
+        P(improvement) (the share of draws in which the weather helped would read as a method's)."""
+        return None if d is None else {"mean": d.mean, "ci95": [d.low, d.high], "significant": d.significant,
+                                       "seeds": list(d.seeds)}  # fmt: skip
+
     return {
         "format": "stfbench-tables/1",
         "tables": [
@@ -376,7 +382,7 @@ def as_json(tables: list[Table]) -> dict[str, Any]:
                         "label": ln.label,
                         "variant": ln.variant,
                         "cells": {c: cell(v) for c, v in ln.cells.items()},
-                        "intervals": {c: diff(d) for c, d in ln.marks.items()},
+                        "intervals": {c: drop(d) for c, d in ln.marks.items()},
                     }
                     for ln in t.drops
                 ],
