@@ -30,10 +30,22 @@ def test_every_corruption_is_seeded_labels_what_it_makes_ignored_and_grows_with_
     again = corrupt(name, scan, "moderate")
     assert np.array_equal(out["moderate"].points, again.points) and np.array_equal(out["moderate"].labels, again.labels)
     for s in out.values():
-        assert len(s.labels) == len(s) and np.all((s.raw_labels == UNLABELLED) <= (s.labels == IGNORE))
+        assert len(s.labels) == len(s) == len(s.raw_labels) == len(s.ring)
     effect = [_changed(scan, s) for s in out.values()]  # points removed, moved or added (not dimmed)
     assert effect[2] > 0 and (name == "snow" or effect[0] <= effect[1] <= effect[2]), effect
     # (snow's range noise moves every point at every level; a light water film only dims, drops nothing)
+
+
+@pytest.mark.parametrize("name", ["fog", "crosstalk", "wet_ground", "beam_missing", "incomplete_echo", "cross_sensor"])
+def test_a_point_a_corruption_makes_is_ignored_and_every_other_keeps_its_label(scan, name):
+    """Fog clutter and crosstalk echoes are new points: raw id 0, ignored in training and scoring. A point
+    that stays where it was keeps its label. (Motion blur and snow's range noise move every point.)"""
+    out = corrupt(name, scan, "heavy")
+    before = dict(zip(_rows(scan.points[:, :3]), scan.labels.tolist(), strict=True))
+    made = [k for k, row in enumerate(_rows(out.points[:, :3])) if row not in before]
+    assert (len(made) > 0) == (name in ("fog", "crosstalk"))
+    assert all(out.labels[k] == IGNORE and out.raw_labels[k] == UNLABELLED for k in made)
+    assert all(out.labels[k] == before[row] for k, row in enumerate(_rows(out.points[:, :3])) if row in before)
 
 
 def _changed(before: Scan, after: Scan) -> int:
@@ -97,7 +109,8 @@ def test_motion_blur_shifts_the_scan_and_jitters_each_point_by_the_stated_amount
     assert np.abs(shift).max() < 4 * sigma and np.abs(shift).max() > 0
     assert d[:, :2].std(0) == pytest.approx([0.1 * sigma] * 2, rel=0.05)
     assert d[:, 2].std() == pytest.approx(0.05 * sigma, rel=0.05)
-    assert np.abs(d - shift).max() <= 3 * 0.1 * sigma * 1.01  # clipped at 3 sd (shift estimated from the mean)
+    bound = 3 * np.array([0.1, 0.1, 0.05]) * sigma * 1.01  # clipped at 3 sd per axis (shift estimated from the mean)
+    assert np.all(np.abs(d - shift).max(0) <= bound)
 
 
 def test_cross_sensor_is_a_sparser_sensor(scan):
@@ -114,12 +127,39 @@ def test_fog_snow_and_wet_ground_use_stfbenchs_physics(scan):
     r = np.linalg.norm(fog.points[:, :3], axis=1)
     assert (fog.labels == IGNORE).sum() > (scan.labels == IGNORE).sum() and np.median(r) < np.median(
         np.linalg.norm(scan.points[:, :3], axis=1))  # fmt: skip
-    wet = corrupt("wet_ground", scan, "heavy")
-    ground = np.isin(scan.raw_labels, (40, 44, 48, 49, 60))
-    assert len(wet) <= len(scan) and np.array_equal(wet.points[~np.isin(wet.raw_labels, (40, 44, 48, 49, 60))],
-                                                    scan.points[~ground])  # fmt: skip
     snow = corrupt("snow", scan, "heavy")
     assert (snow.raw_labels == UNLABELLED).sum() > (scan.raw_labels == UNLABELLED).sum()
+
+
+def test_wet_ground_darkens_the_ground_and_its_noise_floor_takes_the_faint_far_returns(scan):
+    """Robo3D's wet ground (weather.md 2.1d): the water film dims ground returns, never brightens them,
+    and a ground return below ``floor`` times the scan's faintest clear ground return at its range is
+    lost; nothing that is not ground changes. Without the floor (the sensor's own threshold alone) the
+    heavy film takes almost nothing."""
+    from stfbench.corruptions import wet_ground
+
+    ground = np.isin(scan.raw_labels, (40, 44, 48, 49, 60))
+    for severity in SEVERITIES:
+        wet = corrupt("wet_ground", scan, severity)
+        wet_ground_mask = np.isin(wet.raw_labels, (40, 44, 48, 49, 60))
+        assert np.array_equal(wet.points[~wet_ground_mask], scan.points[~ground])  # the rest as it was
+        kept = _rows(scan.points[ground, :3])
+        at = {row: k for k, row in enumerate(kept)}
+        before = scan.points[ground][[at[row] for row in _rows(wet.points[wet_ground_mask, :3])]]
+        assert np.all(wet.points[wet_ground_mask, 3] <= before[:, 3])  # dimmed or unchanged, never brighter
+        assert np.median(wet.points[wet_ground_mask, 3] / np.maximum(before[:, 3], 1e-9)) < 1
+    heavy = corrupt("wet_ground", scan, "heavy")
+    lost_ground = ground.sum() - np.isin(heavy.raw_labels, (40, 44, 48, 49, 60)).sum()
+    assert lost_ground > 0.01 * ground.sum()
+    r = np.linalg.norm(scan.points[:, :3], axis=1)
+    survived = np.isin(_rows(scan.points[:, :3]), _rows(heavy.points[:, :3]))
+    assert np.median(r[ground & ~survived]) > np.median(r[ground & survived])  # far returns go first
+    sensor_only = wet_ground(scan, (1.2, 0.0), np.random.default_rng(0))
+    assert ground.sum() - np.isin(sensor_only.raw_labels, (40, 44, 48, 49, 60)).sum() < lost_ground / 10
+
+
+def _rows(xyz: np.ndarray) -> list[bytes]:
+    return [row.tobytes() for row in np.ascontiguousarray(xyz, np.float32)]
 
 
 def test_bad_severity_or_an_unlabelled_scan_is_refused(scan):

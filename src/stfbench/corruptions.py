@@ -10,18 +10,25 @@ corruption           what it does                                          light
 ===================  ====================================================  =========================
 ``fog``              stfbench's Hahner fog (``synth.weather.fog``) with a  beta 0.008 / 0.05 / 0.2
                      fixed backscatter ``beta`` per level and the          (1/m)
-                     extinction alpha drawn per scan from
-                     {0.005, 0.01, 0.02, 0.03, 0.06} (Robo3D's set
-                     also holds 0, which leaves a scan clear); clutter
+                     extinction alpha drawn per scan from Robo3D's
+                     {0, 0.005, 0.01, 0.02, 0.03, 0.06} (alpha 0 still
+                     backscatters: clutter, no attenuation); clutter
                      ranges jittered by ``10 Beta(2, 20)`` m and its
                      intensity clipped at 1, where Robo3D divides by
-                     ``U(R0 - 10, R0 + 10)`` and does not clip
-``wet_ground``       stfbench's Fresnel water film on road, parking,       0.2 / 1.0 / 1.2 mm
-                     sidewalk, other-ground and lane-marking (Robo3D:
-                     the first four; lane-marking maps to road), returns
-                     below the detection threshold vanish; Robo3D also
-                     raises the noise floor (0.3 / 0.3 / 0.7), ours is
-                     the sensor's
+                     ``U(R0 - 10, R0 + 10)`` and does not clip; a
+                     return attenuated below the detection threshold is
+                     lost (stfbench's one detection rule; Hahner's and
+                     Robo3D's fog keep every point)
+``wet_ground``       stfbench's Fresnel water film on road, parking,       water 0.2 / 1.0 / 1.2 mm,
+                     sidewalk, other-ground and lane-marking (Robo3D:      noise floor 0.3 / 0.3 /
+                     the first four; lane-marking maps to road), then      0.7
+                     Robo3D's adaptive noise floor (:func:`noise_line`):
+                     a ground return whose wet intensity over ``cos
+                     theta`` falls below ``floor`` times the scan's own
+                     faintest clear ground return at that range is lost
+                     (a floor of 0 keeps only the sensor's detection
+                     threshold; that drops 0.09 % of the ground at
+                     heavy, where the floor drops about 4 %)
 ``snow``             stfbench's snowfall (Gunn-Marshall flakes that        0.5 / 1.0 / 2.5 mm/h
                      occlude, scatter and add clutter, slush on the        water equivalent
                      ground), on the scan's own beams (a read scan has
@@ -94,7 +101,7 @@ from .taxonomy import CLASS_NAMES, get_label_map
 
 SEVERITIES = ("light", "moderate", "heavy")
 UNLABELLED = 0  # the raw id of points a corruption makes
-FOG_ALPHAS = (0.005, 0.01, 0.02, 0.03, 0.06)
+FOG_ALPHAS = (0.0, 0.005, 0.01, 0.02, 0.03, 0.06)  # Robo3D's set
 VEHICLES = ("car", "bicycle", "motorcycle", "truck", "other-vehicle")  # Robo3D's, as classes (moving ones too)
 
 
@@ -151,10 +158,51 @@ def fog(scan: Scan, beta: float, rng: np.random.Generator) -> Scan:
     return _from_weather(scan, weather.fog(_sweep(scan), alpha, rng, beta=beta))
 
 
-def wet_ground(scan: Scan, water_mm: float, rng: np.random.Generator) -> Scan:
+def wet_ground(scan: Scan, level: tuple[float, float], rng: np.random.Generator) -> Scan:
+    """A water film of ``level = (water_mm, floor)``, then Robo3D's noise floor (module docstring)."""
+    from . import portable as pm
     from .synth import weather
 
-    return _from_weather(scan, weather.wet_ground(_sweep(scan), water_mm))
+    water_mm, floor = level
+    wet = _from_weather(scan, weather.wet_ground(_sweep(scan), water_mm))
+    line = noise_line(scan) if floor > 0 else None
+    if line is None:
+        return wet
+    r = pm.norm3(wet.xyz)
+    cos = np.clip(-wet.xyz[:, 2] / np.maximum(r, 1e-6), 1e-3, 1.0)
+    threshold = floor * np.maximum(line[0] * r + line[1], 0.0)
+    lost = np.isin(wet.raw_labels, weather.GROUND) & (wet.points[:, 3] / cos < threshold)
+    return _keep(wet, ~lost)
+
+
+def noise_line(scan: Scan) -> tuple[float, float] | None:
+    """Robo3D's adaptive noise threshold before its floor (weather.md 2.1d step 2): the faintest
+    normalised ground intensity ``i / cos theta`` (``theta = arccos(-z / R)``, flat earth) in each 1 m range
+    column from 10 to 70 m, and the least-squares line ``a R + b`` through them; None with fewer than two
+    columns. Robo3D takes the lowest occupied bin of a histogram, we the exact minimum; the sums are
+    ``math.fsum`` (correctly rounded), so the line is the same bits on every machine."""
+    import math
+
+    from . import portable as pm
+    from .synth.weather import GROUND
+
+    r = pm.norm3(scan.xyz)
+    ground = np.isin(scan.raw_labels, GROUND) & (r >= 10.0) & (r < 70.0)
+    if not ground.any():
+        return None
+    rg = r[ground]
+    value = scan.points[ground, 3] / np.clip(-scan.xyz[ground, 2] / rg, 1e-3, 1.0)
+    column = np.floor(rg).astype(np.int64) - 10
+    lowest = np.full(60, np.inf)
+    np.minimum.at(lowest, column, value)
+    x = np.flatnonzero(np.isfinite(lowest)) + 10.5  # the column's centre
+    y = lowest[np.isfinite(lowest)]
+    if len(x) < 2:
+        return None
+    n, sx, sy = len(x), math.fsum(x), math.fsum(y)
+    sxx, sxy = math.fsum(x * x), math.fsum(x * y)
+    a = (n * sxy - sx * sy) / (n * sxx - sx * sx)
+    return a, (sy - a * sx) / n
 
 
 def snow(scan: Scan, rate: float, rng: np.random.Generator) -> Scan:
@@ -217,7 +265,7 @@ CORRUPTIONS: Registry[Corruption] = Registry.of(
     "corruption",
     (
         Corruption("fog", fog, dict(zip(SEVERITIES, (0.008, 0.05, 0.2), strict=True))),
-        Corruption("wet_ground", wet_ground, dict(zip(SEVERITIES, (0.2, 1.0, 1.2), strict=True))),
+        Corruption("wet_ground", wet_ground, dict(zip(SEVERITIES, ((0.2, 0.3), (1.0, 0.3), (1.2, 0.7)), strict=True))),
         Corruption("snow", snow, dict(zip(SEVERITIES, (0.5, 1.0, 2.5), strict=True))),
         Corruption("motion_blur", motion_blur, dict(zip(SEVERITIES, (0.20, 0.25, 0.30), strict=True))),
         Corruption("beam_missing", beam_missing, dict(zip(SEVERITIES, (16, 32, 48), strict=True))),
