@@ -69,6 +69,11 @@ def test_ce_and_rr_are_robo3ds_ratios_and_the_baseline_scores_100():
         (0.85 / 0.95 + 0.8 / 0.95) / 2, abs=1e-3)  # fmt: skip
     unchanged = _record(0.7, {"fog": [0.7] * 3, "snow": [0.7] * 3})
     assert rb.mrr(unchanged) == 1.0
+    # errors not in proportion to the baseline's: CE is a ratio of sums over severities (weather.md 3.3),
+    # not the mean of per-severity ratios (1/3 (0.2/0.1 + 0.2/0.3 + 0.2/0.5) = 1.02, against 0.6/0.9 = 0.67)
+    uneven = _record(0.95, {"fog": [0.8, 0.8, 0.8]})
+    assert rb.corruption_errors(uneven, _record(0.9, {"fog": [0.9, 0.7, 0.5]}))["fog"] == pytest.approx(
+        0.6 / 0.9, abs=2e-3)  # fmt: skip
 
 
 def test_ce_and_rr_without_a_denominator_are_refused_not_nan():
@@ -173,6 +178,22 @@ def test_robustness_evaluates_the_saved_models_and_writes_the_table_and_heat_map
     assert held.strip() == (root / "results/tables/tiny/robustness.md").read_text().strip()
 
 
+def test_the_baseline_of_ce_is_a_named_row_source_only_by_default(tmp_path):
+    from stfbench.records import write_record
+    from stfbench.tables import robustness as table
+
+    folder = tmp_path / "t" / "p"
+    for seed in (0, 1):
+        write_record(folder / "source_only" / f"seed{seed}.json", _fake(seed, "source_only", 0.9, [0.6] * 3))
+        write_record(folder / "dropout" / f"seed{seed}.json", _fake(seed, "dropout", 0.9, [0.8] * 3))
+    by_default, by_dropout = table.build(tmp_path, "p", "t"), table.build(tmp_path, "p", "t", baseline="dropout")
+    ce = {t.baseline: {ln.label: ln.mce.mean for ln in t.lines} for t in (by_default, by_dropout)}
+    assert ce["Source-only"] == pytest.approx({"Source-only": 100.0, "Dropout": 50.0}, abs=0.5)
+    assert ce["Dropout"] == pytest.approx({"Source-only": 200.0, "Dropout": 100.0}, abs=1)
+    with pytest.raises(StfbenchError, match="--baseline hail: not a row of the compare study .its methods: source_o"):
+        table.build(tmp_path, "p", "t", baseline="hail")
+
+
 def test_an_unchanged_tree_has_an_mrr_of_100_and_another_tree_never_reuses_its_records(study, monkeypatch, capsys):
     root, _ = study
     unchanged = Corruption("unchanged", lambda scan, value, rng: scan, dict.fromkeys(("light", "heavy"), 0))
@@ -192,6 +213,39 @@ def test_an_unchanged_tree_has_an_mrr_of_100_and_another_tree_never_reuses_its_r
     capsys.readouterr()
     assert main([*args[:2], str(other), *args[3:]]) == 2
     assert "robustness records of another run or tree exist" in capsys.readouterr().err
+
+
+def test_after_one_corruption_changes_force_evaluates_that_one_and_copies_the_rest(study, monkeypatch, capsys):
+    """A mended corruption makes another tree (another digest); with --force the same run's record on the
+    old tree lends the levels whose files are the same bytes, also where the old record predates level
+    digests (read from its tree's folder), and the result equals a full evaluation of the new tree."""
+    root, _ = study
+    mended = Corruption("mended", lambda scan, value, rng: scan, dict.fromkeys(("light", "heavy"), 0))
+    monkeypatch.setitem(CORRUPTIONS, "mended", mended)
+    trees = {k: root / k / "lvl" for k in ("old", "new")}  # one tree name, two folders (two cache keys)
+    make = ["--preset", "tiny", "--corruptions", "mended,motion_blur", "--severities", "light", "heavy"]
+    assert main(["corrupt", str(trees["old"]), *make]) == 0
+    score = ["robustness", "--preset", "tiny", "--seeds", "0", "--no-figures", "--tables", "t", "--tree"]
+    assert main([*score, str(trees["old"]), "--out", "lent"]) == 0
+    records = sorted((root / "lent/lvl/tiny").rglob("seed0.json"))
+    before = {p: json.loads(p.read_text()) for p in records}
+    for p, rec in before.items():  # as a record made before records kept each level's digest
+        p.write_text(json.dumps({**rec, "tree": {k: v for k, v in rec["tree"].items() if k != "levels"}}))
+    half = Corruption("mended", lambda scan, value, rng: scan.subset(np.arange(0, len(scan), 2)), mended.levels)
+    monkeypatch.setitem(CORRUPTIONS, "mended", half)
+    assert main(["corrupt", str(trees["new"]), *make]) == 0
+    capsys.readouterr()
+    assert main([*score, str(trees["new"]), "--out", "lent"]) == 2  # never replaced without --force
+    assert main([*score, str(trees["new"]), "--out", "lent", "--force"]) == 0
+    assert "the levels whose files are unchanged copied from its record on tree" in capsys.readouterr().out
+    assert main([*score, str(trees["new"]), "--out", "full"]) == 0
+    for p in records:
+        lent, full = json.loads(p.read_text()), json.loads((root / "full" / p.relative_to(root / "lent")).read_text())
+        assert lent["copied"]["levels"] == ["clean", "motion_blur/heavy", "motion_blur/light"]
+        assert lent["copied"]["from_tree"] == before[p]["tree"]["digest"] != lent["tree"]["digest"]
+        assert "copied" not in full and lent["tree"]["levels"] == full["tree"]["levels"]
+        assert (lent["clean"], lent["levels"]) == (full["clean"], full["levels"])  # as if evaluated in full
+        assert lent["levels"]["mended"] != before[p]["levels"]["mended"]  # the mended levels were evaluated
 
 
 def test_a_record_of_the_older_format_is_evaluated_again_unless_it_is_another_runs(study, capsys):

@@ -432,6 +432,7 @@ def _corrupt(args: argparse.Namespace) -> int:
 
 
 def _robustness(args: argparse.Namespace) -> int:
+    from dataclasses import replace
     from pathlib import Path
 
     from . import robustness as rb
@@ -446,6 +447,8 @@ def _robustness(args: argparse.Namespace) -> int:
     runs, _, _ = load_runs(study, Path(args.runs), args.preset, offer_skip=False)
     seeds = set(args.seeds)
     chosen = [(r.label, rec) for r in runs for k, rec in sorted(r.records.items()) if k in seeds]
+    if args.baseline is not None:
+        study = replace(study, baseline=table.row_label(study, args.baseline))
     if not any(label == study.baseline for label, _ in chosen):
         raise StfbenchError(f"no {args.preset} record of the baseline {study.baseline} (seeds "
                             f"{', '.join(map(str, sorted(seeds)))}) under {args.runs}: run `stfbench study compare "
@@ -460,11 +463,13 @@ def _robustness(args: argparse.Namespace) -> int:
     print(f"robustness on {name} ({tree.root}): {len(done)} evaluated before, {len(todo)} to evaluate")
 
     def report(job, seconds):
-        print(f"wrote {job.record} ({seconds:.0f} s)")
+        lent = "" if job.previous is None else (f"; the levels whose files are unchanged copied from its record on "
+                                                f"tree {job.previous['tree'].get('digest')}")  # fmt: skip
+        print(f"wrote {job.record} ({seconds:.0f} s{lent})")
 
     rb.run_all(todo, tree, digest, args.device, args.threads, report, _progress("levels"))
     t = table.build(Path(args.out), args.preset, name, args.protocol, seeds=args.seeds,
-                    runs_dir=Path(args.runs))  # fmt: skip
+                    runs_dir=Path(args.runs), baseline=args.baseline)  # fmt: skip
     for path in table.write_all(t, Path(args.tables or f"results/tables/{args.preset}")):
         print(f"wrote {path}")
     if not args.no_figures:
@@ -482,7 +487,7 @@ def _table(args: argparse.Namespace) -> int:
 
     from .tables import build, render, write_all
 
-    given = {"--robustness": args.robustness, "--tree": args.tree, "--seeds": args.seeds}
+    given = {"--robustness": args.robustness, "--tree": args.tree, "--seeds": args.seeds, "--baseline": args.baseline}
     if args.name != "robustness" and any(v is not None for v in given.values()):
         flag = next(k for k, v in given.items() if v is not None)
         raise StfbenchError(f"{flag} applies to `stfbench table robustness` only; table {args.name} takes the "
@@ -500,7 +505,7 @@ def _table(args: argparse.Namespace) -> int:
 
             tree = tree_name(open_tree(tree))
         t = table.build(Path(args.robustness or "results/robustness"), args.preset, tree, args.protocol,
-                        seeds=args.seeds, runs_dir=Path(args.runs))  # fmt: skip
+                        seeds=args.seeds, runs_dir=Path(args.runs), baseline=args.baseline)  # fmt: skip
         written = table.write_all(t, Path(args.out)) if args.out else []
         measured, text = table.markdown(t), lambda fmt: table.render(t, fmt)
     else:
@@ -768,7 +773,9 @@ def build_parser() -> argparse.ArgumentParser:
     rob.add_argument("--device", default="cpu", help="cpu or cuda[:N]")
     rob.add_argument("--threads", type=POSITIVE, default=1)
     rob.add_argument("--protocol", default="semantickitti", choices=("semantickitti", "mmdet3d", "pointdr"))
-    rob.add_argument("--force", action="store_true", help="evaluate again where a complete record exists")
+    rob.add_argument("--force", action="store_true", help="evaluate again where a complete record exists (a "
+                     "record of the same run on another tree lends its levels whose files are unchanged)")  # fmt: skip
+    rob.add_argument("--baseline", metavar="METHOD", help="the row CE is measured against (default source_only)")
     rob.set_defaults(func=_robustness)
 
     table = commands.add_parser("table", help="a table in the paper's layout from run records (runs nothing)")
@@ -779,6 +786,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--tree", help="table robustness: the tree's name or folder (default: the synthetic synthetic-kitti-c)"
     )
     table.add_argument("--seeds", nargs="+", type=SEED, help="table robustness: these seeds (default: the baseline's)")
+    table.add_argument("--baseline", metavar="METHOD", help="table robustness: the row CE is measured against "
+                       "(default source_only)")  # fmt: skip
     table.add_argument("--runs", type=FOLDER, default="results/runs", help="records folder (default results/runs)")
     table.add_argument("--preset", type=PRESET, default="cpu", help="whose records (default cpu)")
     table.add_argument("--protocol", default="semantickitti", choices=("semantickitti", "mmdet3d", "pointdr"))

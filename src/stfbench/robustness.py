@@ -21,8 +21,10 @@ checked against the run record) and writes one *robustness record* per run,
 severity the summed confusion matrix and, per scan (in the order of the record's ``scan_ids``, the same
 scans at every level), its :func:`~stfbench.metrics.iou_counts` (true positive, ground-truth and predicted
 points per class: all an IoU needs, 57 numbers where a matrix has 361), keyed by the run's config hash and
-the tree's content digest (a record of another run or tree at that path is never replaced without
-``force``; one of an older format is evaluated again).
+the tree's content digest and each level's (a record of another run or tree at that path is never replaced
+without ``force``; one of an older format is evaluated again). Replaced with ``force``, a record of the same
+run on a tree of which only some levels changed (one corruption's code was mended) lends the new record
+its unchanged levels, which the new record names under ``copied``: only the changed levels are evaluated.
 
 The intervals are the comparison tables' (:mod:`stfbench.stats`): a hierarchical paired bootstrap that
 draws the seeds, then the tree's scans (one draw of scan ids for the clean scans, every level, the method
@@ -37,7 +39,7 @@ import json
 import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -63,15 +65,31 @@ def tree_name(tree: CorruptedTree) -> str:
     return (str(tree.manifest.get("source") or "").partition(":")[0] or "corrupted") + "-c"
 
 
-def tree_digest(tree: CorruptedTree) -> str:
-    """A digest of the tree's contents: each level's name and the contents of its files (a rewrite of the
-    code that leaves every file the same keeps the digest, and so the records made on it)."""
+def level_digests(tree: CorruptedTree) -> dict[str, str]:
+    """The digest of each level's files (:func:`~stfbench.engine.digests.fingerprint`), keyed ``clean`` and
+    ``<corruption>/<severity>``; a robustness record keeps them, so that a tree of which only some levels
+    changed re-evaluates those alone (:func:`plan`)."""
     from .engine.digests import fingerprint
 
-    h = hashlib.sha256()
+    out = {}
     for level in [(None, None), *tree.levels]:
         data = tree.open(*level)
-        h.update(f"{level}:{fingerprint(data, range(len(data)))};".encode())
+        out[level_key(*level)] = fingerprint(data, range(len(data)))
+    return out
+
+
+def level_key(corruption: str | None = None, severity: str | None = None) -> str:
+    return CLEAN if corruption is None else f"{corruption}/{severity}"
+
+
+def tree_digest(tree: CorruptedTree, levels: Mapping[str, str] | None = None) -> str:
+    """A digest of the tree's contents: each level's name and the contents of its files (a rewrite of the
+    code that leaves every file the same keeps the digest, and so the records made on it); ``levels``,
+    its :func:`level_digests` where they are at hand."""
+    levels = level_digests(tree) if levels is None else levels
+    h = hashlib.sha256()
+    for level in [(None, None), *tree.levels]:
+        h.update(f"{level}:{levels[level_key(*level)]};".encode())
     return h.hexdigest()[:16]
 
 
@@ -128,6 +146,7 @@ class Job:
     record: Path
     checkpoint: Path
     force: bool = False  # replace a standing record of the same run and tree (``--force``)
+    previous: Mapping[str, Any] | None = None  # the same run's record on another tree: its unchanged levels are copied
 
 
 def plan(
@@ -136,26 +155,54 @@ def plan(
 ) -> tuple[list[Job], list[Path]]:  # fmt: skip
     """The runs ``(label, run record)`` still to evaluate on ``tree`` (content digest ``digest``) and the
     robustness records that stand. A complete record of another run or another tree where one would be
-    written is refused unless ``force``."""
+    written is refused unless ``force``. With ``force``, a standing record of the same run on another
+    tree lends the new one its levels whose files are the same bytes (:func:`previous_levels`): after a
+    change to one corruption, only that corruption is evaluated again."""
     todo, done, conflicts = [], [], []
     name = tree_name(tree)
     for label, run in study_runs:
         path = robustness_path(out, name, run["config"])
-        existing = None if force else _standing(path)
-        if existing is not None:
+        existing = _standing(path)
+        if existing is not None and not force:
             (done if _of(existing, run, digest) else conflicts).append(path)
             continue
         older = None if force else _older(path)
         if older is not None and older != (run["config_hash"], digest):
             conflicts.append(path)  # an older record of another run or tree: replaced only with force, as any other
             continue
-        todo.append(_job(label, run, name, out, checkpoints, force))
+        same_run = existing is not None and existing["run_hash"] == run["config_hash"]
+        previous = existing if same_run and existing["tree"].get("digest") != digest else None
+        todo.append(replace(_job(label, run, name, out, checkpoints, force), previous=previous))
     if conflicts:
         raise StfbenchError(f"robustness records of another run or tree exist where these would be written: "
                             f"{conflicts[0]}" + (f" and {len(conflicts) - 1} more" if len(conflicts) > 1 else "")
-                            + "; pass --force to replace them, or give another --out")  # fmt: skip
+                            + "; pass --force to replace them (a record of the same run on another tree lends "
+                            "the levels whose files are unchanged), or give another --out")  # fmt: skip
     require_checkpoints(todo)
     return todo, done
+
+
+_LEVELS_OF_ROOT: dict[str, dict[str, str] | None] = {}
+
+
+def previous_levels(record: Mapping[str, Any]) -> dict[str, str]:
+    """The level digests of the tree ``record`` was evaluated on: the ones it keeps, or, for a record made
+    before records kept them, those of its tree's folder where that is still the same tree (its digest
+    matches); none otherwise, and then every level is evaluated again."""
+    tree = record["tree"]
+    if isinstance(tree.get("levels"), dict):
+        return dict(tree["levels"])
+    root = str(tree.get("root") or "")
+    if root not in _LEVELS_OF_ROOT:
+        _LEVELS_OF_ROOT[root] = None
+        try:
+            old = open_tree(root) if root else None
+        except StfbenchError:
+            old = None
+        if old is not None:
+            levels = level_digests(old)
+            _LEVELS_OF_ROOT[root] = levels if tree_digest(old, levels) == tree.get("digest") else None
+    return dict(_LEVELS_OF_ROOT[root] or {})
 
 
 def require_checkpoints(jobs: Sequence[Job]) -> None:
@@ -262,16 +309,23 @@ def _older(path: Path) -> tuple[str, str | None] | None:
     return str(record.get("run_hash")), tree.get("digest") if isinstance(tree, dict) else None
 
 
-def evaluate_run(job: Job, tree: CorruptedTree, digest: str, device: str = "cpu", progress=None) -> dict[str, Any]:
-    """Evaluate one run's final checkpoint on the clean scans and every level of ``tree``; write and return
-    its robustness record (module docstring)."""
+def evaluate_run(
+    job: Job, tree: CorruptedTree, digest: str, device: str = "cpu", progress=None,
+    levels: Mapping[str, str] | None = None,
+) -> dict[str, Any]:  # fmt: skip
+    """Evaluate one run's final checkpoint on the clean scans and every level of ``tree`` (``levels``: its
+    :func:`level_digests`, where at hand); write and return its robustness record (module docstring). A
+    level whose files are those ``job.previous`` was evaluated on is copied from it, and the record names
+    the levels copied."""
     import torch
 
-    from .engine.evaluate import evaluate
     from .engine.train import load_model
     from .records import environment
 
     t0 = time.perf_counter()
+    levels = level_digests(tree) if levels is None else levels
+    before = previous_levels(job.previous) if job.previous is not None else {}
+    lent = {key for key, value in levels.items() if before.get(key) == value}
     state, model, _ = load_model(job.checkpoint)
     model = model.to(device)  # the inputs go to ``device`` in the forward
     final = (job.run.get("training") or {}).get("iterations")
@@ -279,36 +333,49 @@ def evaluate_run(job: Job, tree: CorruptedTree, digest: str, device: str = "cpu"
         cfg = job.run["config"]
         raise StfbenchError(f"{job.checkpoint}: not the final model of {cfg['variant']} seed {cfg['seed']} "
                             "(config hash or iteration differs from its record)")  # fmt: skip
-    levels = [(None, None), *tree.levels]
+    order = [(None, None), *tree.levels]
     parts: dict[str, Any] = {}
     ids: list[str] | None = None
-    for k, (corruption, severity) in enumerate(levels):
-        scans = tree.open(corruption, severity)
-        result = evaluate(model, scans, torch.device(device))
-        summed = result.confusion.all
-        rows = [dense(row["cm"]).matrix for row in result.per_scan]
-        level_ids = [row["id"] for row in result.per_scan]
+    for k, (corruption, severity) in enumerate(order):
+        if level_key(corruption, severity) in lent:
+            entry, level_ids = _entry(job.previous, corruption, severity), list(job.previous["scan_ids"])
+        else:
+            entry, level_ids = _evaluate_level(model, tree.open(corruption, severity), torch.device(device))
         if ids is None:
             ids = level_ids
         elif level_ids != ids:
             raise StfbenchError(f"{tree.root}: {corruption} {severity} holds other scans than the clean ones")
-        counts = iou_counts(np.stack(rows)) if rows else np.zeros((0, 3, summed.num_classes), np.int64)
-        entry = {"scans": len(scans), "points": int(summed.total), "confusion": summed.to_list(),
-                 "miou": float(mean_iou(summed.matrix)), "scan_counts": counts.tolist()}  # fmt: skip
         if corruption is None:
             parts[CLEAN] = entry
         else:
             parts.setdefault(corruption, {})[severity] = entry
         if progress:
-            progress(k + 1, len(levels))
+            progress(k + 1, len(order))
     record = {
         "format": FORMAT, "status": "complete", "run_hash": job.run["config_hash"], "config": job.run["config"],
-        "tree": {"name": tree_name(tree), "digest": digest, "root": str(tree.root), **tree.manifest},
+        "tree": {"name": tree_name(tree), "digest": digest, "root": str(tree.root), **tree.manifest,
+                 "levels": dict(levels)},
         "scan_ids": ids, "clean": parts.pop(CLEAN), "levels": parts, "seconds": round(time.perf_counter() - t0, 3),
         "environment": environment(device, torch.get_num_threads()),
     }  # fmt: skip
+    if lent:
+        record["copied"] = {"from_tree": job.previous["tree"].get("digest"), "levels": sorted(lent),
+                            "seconds": job.previous.get("seconds")}  # fmt: skip
     write_record(job.record, record)
     return record
+
+
+def _evaluate_level(model, scans, device) -> tuple[dict[str, Any], list[str]]:
+    """One level's entry (summed matrix, per-scan IoU counts) and its scan ids."""
+    from .engine.evaluate import evaluate
+
+    result = evaluate(model, scans, device)
+    summed = result.confusion.all
+    rows = [dense(row["cm"]).matrix for row in result.per_scan]
+    counts = iou_counts(np.stack(rows)) if rows else np.zeros((0, 3, summed.num_classes), np.int64)
+    entry = {"scans": len(scans), "points": int(summed.total), "confusion": summed.to_list(),
+             "miou": float(mean_iou(summed.matrix)), "scan_counts": counts.tolist()}  # fmt: skip
+    return entry, [row["id"] for row in result.per_scan]
 
 
 # -- the statistics (module docstring) ---------------------------------------------------------------
@@ -444,6 +511,7 @@ def run_all(
     from .records import RecordLock
 
     configure_torch(threads, device)
+    levels = level_digests(tree) if jobs else {}
     for job in jobs:
         t0 = time.perf_counter()
         try:
@@ -452,7 +520,7 @@ def run_all(
                 standing = None if job.force else _standing(job.record)
                 if standing is not None and _of(standing, job.run, digest):
                     continue  # another process finished it meanwhile
-                evaluate_run(job, tree, digest, device, progress)
+                evaluate_run(job, tree, digest, device, progress, levels)
         except LockedError as err:
             print(f"skipped: {err}", file=sys.stderr)
             continue

@@ -15,7 +15,7 @@ import io
 import json
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -75,10 +75,22 @@ def _cell(values: dict[int, float]) -> Cell:
     return Cell(tuple(100 * float(values[k]) for k in seeds), tuple(seeds))
 
 
+def row_label(study: Study, name: str) -> str:
+    """The label of ``study``'s row named ``name`` (its method, variant or label); an error naming the
+    rows where there is none."""
+    from .build import _variant
+
+    named = [r.label for r in study.rows if name in (r.method, r.label, _variant(r))]
+    if not named:
+        raise StfbenchError(f"--baseline {name}: not a row of the {study.name} study (its methods: "
+                            f"{', '.join(r.method for r in study.rows)})")  # fmt: skip
+    return named[0]
+
+
 def build(
     robustness_dir: Path = Path("results/robustness"), preset: str = "cpu", tree: str = "synthetic-kitti-c",
     protocol: str = "semantickitti", study: Study | None = None, seeds: Sequence[int] | None = None,
-    runs_dir: Path | None = None,
+    runs_dir: Path | None = None, baseline: str | None = None,
 ) -> RobustnessTable:  # fmt: skip
     """The robustness table of the ``compare`` study's rows from the records under
     ``robustness_dir/tree/preset``, over ``seeds`` (default: every seed the baseline has). Every cell of a
@@ -86,11 +98,15 @@ def build(
     seeds left out for want of the baseline's are named under the table. With ``runs_dir`` (the run
     records) each row also shows its STF-like target mIoU over the same seeds, and a note under the table
     gives the rank correlation between mCE and that mIoU: where the two benchmarks agree. An error names
-    the folder where the baseline has no record."""
+    the folder where the baseline has no record. ``baseline`` is the row CE is measured against (its
+    method name, variant or label; default the study's baseline, Source-only), as Robo3D's is one named
+    model."""
     from .. import robustness as rb
     from .build import _variant
 
     study = study or STUDIES["compare"]
+    if baseline is not None:
+        study = replace(study, baseline=row_label(study, baseline))
     folder = Path(robustness_dir) / tree / preset
     wanted = None if seeds is None else set(seeds)
     rows, missing = [], []
