@@ -339,7 +339,9 @@ def test_a_records_environment_names_each_plugin_by_its_contents(tmp_path, monke
     assert first["stfbench_methods"] == second["stfbench_methods"] != "not found"  # the methods/ package
 
 
-def test_an_interrupted_run_resumes_to_the_same_metrics(tmp_path, ci_runs):
+def test_an_interrupted_run_resumes_to_the_same_metrics(tmp_path, ci_runs, capsys):
+    from stfbench.engine.train import _save, load_checkpoint
+
     calls = {"n": 0}
 
     def progress(label, done, total):
@@ -351,8 +353,18 @@ def test_an_interrupted_run_resumes_to_the_same_metrics(tmp_path, ci_runs):
     with pytest.raises(StfbenchError, match="interrupted after step 13 of 20.*resume"):
         run(request(tmp_path), progress=progress)
     assert not list((tmp_path / "runs").rglob("*.json"))  # no record for an unfinished run
+    (checkpoint,) = (tmp_path / "ck").glob("*.pt")
+    state = load_checkpoint(checkpoint)  # as if the first 13 steps had been trained by another commit
+    first = state["segments"][0]
+    state["segments"] = [{**first, "git_commit": "0" * 40}]
+    _save(checkpoint, state)
+    capsys.readouterr()
     _, resumed = only(run(request(tmp_path)))
     assert resumed["training"]["resumed_at"] == 13
+    segments = resumed["training"]["segments"]  # who trained which steps, and a line that says they differ
+    assert [s["from_step"] for s in segments] == [0, 13] and segments[0]["git_commit"] == "0" * 40
+    assert segments[1] == {**first, "from_step": 13} and first["method_source"] == resumed["method_source"]
+    assert f"steps from 0 were trained with git_commit {'0' * 40}" in capsys.readouterr().err
     assert resumed["confusion"] == ci_runs[0]["confusion"]
     assert resumed["training"]["curve"] == ci_runs[0]["training"]["curve"]
     timing = resumed["timing"]  # the checkpoint kept the first 13 steps' seconds: the record has the whole run's

@@ -201,6 +201,7 @@ def _execute(job: Job, request: Request, world: World, progress) -> dict[str, An
         "training": {
             "iterations": trained.iterations,
             "resumed_at": trained.resumed_at,
+            "segments": trained.segments,  # who trained which steps: more than one where the run was resumed
             "curve": trained.curve,
             "stats": step_statistics(trained.stats),
         },  # fmt: skip
@@ -216,8 +217,25 @@ def _execute(job: Job, request: Request, world: World, progress) -> dict[str, An
     if trained.resumed_at and trained.seconds_before is not None:
         record["timing"]["train_s_before_resume"] = round(trained.seconds_before, 3)
     if world.main:
+        _say_mixed(job, trained.segments)
         write_record(job.record, record)
     return record
+
+
+def _say_mixed(job: Job, segments: list[dict[str, Any]]) -> None:
+    """One stderr line where the steps of a resumed run were trained by other code or kernels than its
+    last steps (the record keeps every segment; the numbers are the same only where the code is)."""
+    import sys
+
+    last = segments[-1]
+    keys = ("git_commit", "method_source", "cpu_capability", "numpy_simd")
+    other = [s for s in segments[:-1] if any(s.get(k) != last.get(k) for k in keys)]
+    if other:
+        first = other[0]
+        what = ", ".join(f"{k} {first.get(k)}" for k in keys if first.get(k) != last.get(k))
+        print(f"  note: {job.record}: steps from {first.get('from_step')} were trained with {what} (the steps "
+              f"from {last['from_step']} with this process's); the record's training.segments lists them",
+              file=sys.stderr)  # fmt: skip
 
 
 def prepare_data(request: Request, preset: Preset, source: DataSpec, target: DataSpec, progress=None):

@@ -46,6 +46,19 @@ class Trained:
     stats: dict[str, list[float]] = field(default_factory=dict)  # per-step values of what the method logged
     kept: list[tuple[int, float, dict[str, torch.Tensor]]] = field(default_factory=list)  # (iteration, s, weights)
     seconds_before: float | None = 0.0  # training seconds before a resume, from the checkpoint (None: unknown)
+    segments: list[dict[str, Any]] = field(default_factory=list)  # who trained which steps (:func:`segment`)
+
+
+def segment(config: dict[str, Any], start: int) -> dict[str, Any]:
+    """What trains a run from step ``start`` in this process: the commit, the method file's digest and the
+    CPU kernels torch and numpy dispatch to. A checkpoint keeps the list, so the record of a run resumed
+    under other code or on another machine says so (the key names the parameters and the data, not the
+    code)."""
+    from ..methods import source_digest
+    from ..records import git_commit, numpy_simd
+
+    return {"from_step": start, "git_commit": git_commit(), "method_source": source_digest(config["method"]),
+            "cpu_capability": torch.backends.cpu.get_cpu_capability(), "numpy_simd": numpy_simd()}  # fmt: skip
 
 
 def check_device(device: str, option: str = "--device") -> str:
@@ -207,7 +220,7 @@ def train(
     modules = method.modules()
     params = list(backbone.parameters()) + (list(modules.parameters()) if modules is not None else [])
     optimizer = make_optimizer(preset, params)
-    start, curve, stats, before = 0, [], {}, 0.0
+    start, curve, stats, before, segments = 0, [], {}, 0.0, []
     sums: dict[str, float] = {}  # the loss sums of the curve's current chunk (kept across a resume)
     count = 0
     if resume and checkpoint.is_file():
@@ -221,6 +234,8 @@ def train(
             start, curve, stats = state["iteration"], state["curve"], state.get("stats", {})
             before = state.get("seconds")  # absent from checkpoints written before it was kept
             sums, count = dict(state.get("partial", {}).get("sums", {})), int(state.get("partial", {}).get("count", 0))
+            segments = list(state.get("segments") or [{"from_step": 0, "git_commit": None}])  # None: not kept then
+    segments.append(segment(config, start))
     order = streams.order(len(source), total * preset.batch_size)
 
     def snapshot(iteration: int) -> dict[str, Any]:
@@ -230,7 +245,7 @@ def train(
             "backbone": backbone.state_dict(), "modules": None if modules is None else modules.state_dict(),
             "optimizer": optimizer.state_dict(), "method_state": method.state(), "curve": curve, "stats": stats,
             "partial": {"sums": dict(sums), "count": count},
-            "seconds": None if before is None else before + time.perf_counter() - t0,
+            "seconds": None if before is None else before + time.perf_counter() - t0, "segments": segments,
         }  # fmt: skip
 
     t0 = time.perf_counter()
@@ -290,4 +305,4 @@ def train(
             if stopping:
                 raise Interrupted(f"interrupted after step {done} of {total}; the checkpoint {checkpoint} is kept: "
                                   "run the same command again to resume")  # fmt: skip
-    return Trained(backbone, method, curve, time.perf_counter() - t0, start, total, stats, kept, before)
+    return Trained(backbone, method, curve, time.perf_counter() - t0, start, total, stats, kept, before, segments)
