@@ -15,7 +15,13 @@ decoder and head in training only.
 Every point gets a prediction, including points that lost their pixel: by default the pixel's, and
 with ``knn=True`` RangeNet++'s KNN post-processing over an S x S window, circular in azimuth:
 ``dist = |r_neighbour - r_point| (1 - G_sigma)``, the K smallest within ``cutoff`` vote
-(``lidar-bonnetal`` ``postproc/KNN.py``; defaults K 5, S 5, sigma 1, cutoff 1 m).
+(``lidar-bonnetal`` ``postproc/KNN.py``; defaults K 5, S 5, sigma 1, cutoff 1 m). One difference from
+RangeNet++: ``G_sigma`` here peaks at 1 (:func:`_gaussian`), where RangeNet++'s kernel sums to 1, so
+near pixels are favoured more (``1 - G`` runs from 0 to 0.98, not 0.84 to 1) and the cutoff on the
+weighted distance reaches further for them (about 2.5 m beside the point, 1.2 m two pixels away).
+Measured on the committed cpu study's source_only and dropout seed-0 models over 24 target scans:
+30.09 / 22.34 % mIoU with this kernel, 29.93 / 22.30 % with RangeNet++'s, 27.98 / 20.92 % without KNN;
+the same rule for every method. Kept (the study's records are made with it).
 """
 
 from __future__ import annotations
