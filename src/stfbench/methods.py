@@ -68,8 +68,10 @@ def sample_rows(values: torch.Tensor, mask: torch.Tensor, n: int, rng: np.random
 
 def class_weights(labels: torch.Tensor) -> torch.Tensor:
     """``w_c = (n_c + 1)^-1/2`` over the labelled points of ``labels``, normalised to mean 1 over the
-    classes present: the batch-frequency weighting of the range-view literature (RangeNet++, SalsaNext
-    and CENet weight their cross-entropy by class frequency) and of the reproduced paper's eq. 4."""
+    classes present, counted in each batch: the reproduced paper's eq. 4, and our stand-in for the
+    range-view literature's class weighting (RangeNet++, SalsaNext and CENet weight by the dataset-wide
+    frequency, ``1 / (f_c + eps)`` from their configs' class contents; a synthetic world has no fixed
+    contents table, and the inverse square root of a batch's counts is the milder of the two)."""
     counts = torch.bincount(labels[labels != IGNORE], minlength=NUM_CLASSES).float()
     w = (counts + 1).rsqrt()
     present = counts > 0
