@@ -169,6 +169,8 @@ def test_robustness_evaluates_the_saved_models_and_writes_the_table_and_heat_map
     capsys.readouterr()
     assert main(args) == 0  # nothing is evaluated twice
     assert "6 evaluated before, 0 to evaluate" in capsys.readouterr().out
+    assert main([*args, "--baseline", "dropout", "--no-figures", "--tables", "by-dropout"]) == 0
+    assert json.loads((root / "by-dropout/robustness.json").read_text())["baseline"] == "Dropout"
     assert main(["table", "robustness", "--preset", "tiny", "--format", "csv"]) == 0
     assert "robustness,summary,Dropout,dropout,mce" in capsys.readouterr().out
     doc = root / "README.md"  # the README's copy is the table's Markdown, between its markers
