@@ -90,9 +90,10 @@ def test_kitti_reads_the_real_sample(kitti_tiny):
     assert len(ds) == 1 and ds.ids == ("00/000000",)
     scan = ds[0]
     assert scan.points.shape == (50, 4) and scan.points.dtype == np.float32
-    assert set(np.unique(scan.raw_labels)) <= {0, 50, 52, 70, 71, 80}
+    raw, counts = np.unique(scan.raw_labels, return_counts=True)
+    assert dict(zip(raw.tolist(), counts.tolist(), strict=True)) == {0: 2, 50: 25, 52: 1, 70: 17, 71: 3, 80: 2}
     # building, vegetation, trunk, pole; unlabeled (0) and other-structure (52) are ignored
-    assert set(np.unique(scan.labels)) <= {12, 14, 15, 17, IGNORE}
+    assert set(np.unique(scan.labels)) == {12, 14, 15, 17, IGNORE}
     assert 0.0 <= scan.intensity.min() and scan.intensity.max() <= 1.0
 
 

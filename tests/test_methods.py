@@ -48,6 +48,7 @@ def test_perturbation_stays_within_its_ranges():
     ids = out.raw_labels.astype(np.int64)
     assert 0.8 * len(a) * 0.95 <= len(out) <= len(a)
     assert np.abs(out.xyz - a.xyz[ids]).max() <= 0.05 + 1e-6
+    assert 0.005 < np.std(out.xyz - a.xyz[ids]) < 0.03  # jittered, not left where they were
     assert 0.0 <= out.intensity.min() and out.intensity.max() <= 1.0
     assert np.abs(out.intensity - a.intensity[ids]).mean() > 0.01
 
@@ -492,6 +493,30 @@ def test_lga_carries_the_recipes_lovasz_weight_with_and_without_the_drop():
             assert float(terms[1.0][term].detach()) > float(terms[0.0][term].detach()) + 1e-3, (drop, term)
 
 
+def test_the_losses_leave_out_the_points_the_backbone_does_not_supervise():
+    """A range view supervises one point a pixel (``train_mask``): the cross-entropy, its batch class
+    weights and the Lovasz term are those of the supervised points alone."""
+    from types import SimpleNamespace
+
+    import torch
+    import torch.nn.functional as F
+
+    from stfbench.backbones import Output
+    from stfbench.methods import Step, class_weights, cross_entropy, lovasz_softmax
+
+    g = torch.Generator().manual_seed(1)
+    logits, labels = torch.randn(200, 19, generator=g), torch.randint(0, 19, (200,), generator=g)
+    labels[:50] = 3  # the unsupervised points all of one class: counted, they would change the weights
+    mask = torch.ones(200, dtype=torch.bool)
+    mask[:50] = False
+    out = Output(logits, None, mask, torch.tensor([0, 200]))
+    kept = F.cross_entropy(logits[50:], labels[50:], weight=class_weights(labels[50:]))
+    assert float(cross_entropy(out, labels, "batch")) == pytest.approx(float(kept), rel=1e-6)
+    assert float(cross_entropy(out, labels)) == pytest.approx(float(F.cross_entropy(logits[50:], labels[50:])))
+    lovasz = Step.lovasz_term(SimpleNamespace(lovasz=1.0), out, labels)
+    assert float(lovasz) == pytest.approx(float(lovasz_softmax(logits[50:], labels[50:])))
+
+
 def test_batch_class_weights_are_the_batchs_and_another_word_is_refused():
     import torch
 
@@ -540,7 +565,7 @@ def test_polarmix_released_paste_adds_the_instances_and_two_rotated_copies():
         assert len(out) == len(a) + copies * things, paste
         pasted = out.raw_labels.astype(np.int64) >= 2000
         unrotated = np.isin(out.xyz[pasted], b.xyz).all(axis=1).sum()  # copies at angle 0 keep x, y, z
-        assert (unrotated == things) == (paste == "released")
+        assert unrotated == (things if paste == "released" else 0)  # released: the instances themselves once
 
 
 def test_ntn_beam_distillation_is_zero_for_identical_views_and_grows_with_a_corruption_of_one_ring():

@@ -153,3 +153,25 @@ def test_iou_counts_are_true_positives_ground_truth_and_predictions_and_add_up_o
     scans = rng.integers(0, 50, (6, 19, 19)) * (rng.random((6, 19, 19)) < 0.2)
     assert np.array_equal(iou_counts(scans).sum(0), iou_counts(scans.sum(0)))
     assert mean_iou_of_counts(iou_counts(scans).sum(0), "pointdr", True) == mean_iou(scans.sum(0), "pointdr", True)
+
+
+def test_the_mean_iou_the_tables_and_the_bootstrap_average_is_each_protocols_by_hand():
+    """mean_iou (every table cell, every bootstrap draw) against numbers worked out by hand: class 0 IoU
+    1/2, class 1 4/7, class 2 missed (gt 2, pred 0), class 3 only predicted, class 4 only in the ground
+    truth, classes 5-18 absent from both."""
+    from stfbench.metrics import mean_iou
+
+    m = np.zeros((19, 19), np.int64)
+    m[0, 0], m[0, 1], m[1, 1], m[2, 0], m[4, 3] = 5, 3, 4, 2, 1
+    hits = 0.5 + 4 / 7
+    expected = {
+        ("semantickitti", False): hits / 19,  # every class, absent ones 0
+        ("semantickitti", True): hits / 19,
+        ("mmdet3d", False): hits / 5,  # classes with a union: 0-4
+        ("mmdet3d", True): hits / 5,
+        ("pointdr", False): (hits + 15) / 19,  # a class with no ground truth scores 1 (3 and 5-18)
+        ("pointdr", True): hits / 4,  # ... or, in a weather's subset, is left out
+    }
+    for (protocol, subset), value in expected.items():
+        assert float(mean_iou(m, protocol, subset)) == pytest.approx(value), (protocol, subset)
+        assert ConfusionMatrix(19, m).score(protocol, subset).miou == pytest.approx(value)

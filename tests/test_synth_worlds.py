@@ -73,8 +73,10 @@ def test_same_arguments_give_byte_identical_files(tmp_path, trees):
 
 def test_scan_k_does_not_depend_on_the_number_of_scans(tmp_path, trees):
     write_semantickitti(tmp_path / "k", 2, seed=1)
-    a = (tmp_path / "k/sequences/00/velodyne/000000.bin").read_bytes()
-    assert a == (trees / "kitti/sequences/00/velodyne/000000.bin").read_bytes()
+    for scan in ("00/velodyne/000000.bin", "08/velodyne/000000.bin"):  # train scan 0 and val scan 0
+        assert (tmp_path / "k/sequences" / scan).read_bytes() == (trees / "kitti/sequences" / scan).read_bytes()
+    assert (tmp_path / "k/sequences/00/velodyne/000000.bin").read_bytes() != (
+        tmp_path / "k/sequences/08/velodyne/000000.bin").read_bytes()  # each split its own stream  # fmt: skip
 
 
 def test_an_interrupted_run_leaves_nothing(tmp_path):

@@ -133,6 +133,14 @@ def test_the_difference_is_recomputed_from_summed_matrices_never_a_mean_of_per_s
     per_scan = 100 * (np.mean([mean_iou(c.matrix) for c in scans_a]) - np.mean([mean_iou(c.matrix) for c in scans_b]))
     d = paired_difference(a, b, reps=50)
     assert d.mean == pytest.approx(summed) and abs(summed - per_scan) > 1
+    # and in every draw: with both of a's scans drawn (half the draws) the summed difference is above 0,
+    # the mean of per-scan mIoUs below it; a draw of one scan twice is far above or far below
+    mixed = [cm(90, 10), cm(1, 80)]
+    both = 100 * float(mean_iou(sum(mixed, ConfusionMatrix()).matrix) - mean_iou(cm(50, 50).matrix * 2))
+    assert both > 0 > 100 * (np.mean([mean_iou(c.matrix) for c in mixed]) - mean_iou(cm(50, 50).matrix))
+    d = paired_difference(runs_of("a", [record("lga", 0, mixed)]), runs_of("b", [record("source_only", 0,
+                          [cm(50, 50)] * 2)]), reps=2000)  # fmt: skip
+    assert d.p_improvement == pytest.approx(0.75, abs=0.04)  # per-scan means would give 0.25
 
 
 def test_the_bootstrap_is_reproducible_and_refuses_unpaired_scans():
@@ -317,8 +325,9 @@ def test_resilience_tells_learning_the_source_faster_from_resisting_the_weather(
     (table,) = build("compare", runs, reps=300)
     res = {r.label: r for r in table.resilience}
     base, lga, dropout = res["Source-only"], res["Ours (lga)"], res["Dropout"]
-    assert base.diff_in_domain is None and base.vs_in_domain.mean == pytest.approx(
-        np.mean(np.array(base.target.values) / np.array(base.in_domain.values)))  # fmt: skip
+    assert base.diff_in_domain is None and base.vs_in_domain.values == pytest.approx(
+        np.array(base.target.values) / np.array(base.in_domain.values))  # per seed, not a ratio of means  # fmt: skip
+    assert base.vs_clear.values == pytest.approx(np.array(base.target.values) / np.array(base.clear.values))
     # lga gains on the target only: its ratio rises, its interval above zero
     assert lga.diff_in_domain.low > 0 and lga.vs_in_domain.mean > base.vs_in_domain.mean
     # dropout gains as much on the target but far more in-domain: a better source learner, less resilient
@@ -362,6 +371,10 @@ def test_each_weathers_drop_is_measured_from_the_clear_target_over_the_same_stre
     assert weather_drop(streets, "rain")[0].values == (0.0,)  # rain's streets 1 and 3, not the first two scans
     no_clear = runs_of("c", [record("source_only", 0, [snow, rain])])
     assert weather_drop(no_clear, "snow") == (Cell((), ()), None)  # a record without a clear target: nothing
+    streets = [cm(60, 10), cm(5, 40), cm(30, 20), cm(2, 50)]  # easy and hard streets the rain left as they were
+    unharmed = runs_of("d", [record("source_only", s, streets, weathers=["rain"] * 4, clear=streets) for s in range(2)])
+    drop, interval = weather_drop(unharmed, "rain", reps=200)  # a drawn street counts in both terms: 0 in every draw
+    assert drop.values == (0.0, 0.0) and (interval.low, interval.high) == (0.0, 0.0)
 
 
 def test_the_weather_table_shows_each_weathers_drop(tmp_path):
