@@ -458,7 +458,8 @@ def _robustness(args: argparse.Namespace) -> int:
     if not args.force:  # missing checkpoints are said before a default tree is written (minutes)
         rb.require_checkpoints(rb.unscored(chosen, name, Path(args.out), Path(args.checkpoints)))
     tree = given or rb.default_tree(args.preset, progress=_progress("corrupt"))
-    digest = rb.tree_digest(tree)
+    levels = rb.level_digests(tree)
+    digest = rb.tree_digest(tree, levels)
     todo, done = rb.plan(chosen, tree, digest, Path(args.out), Path(args.checkpoints), args.force)
     print(f"robustness on {name} ({tree.root}): {len(done)} evaluated before, {len(todo)} to evaluate")
 
@@ -467,7 +468,7 @@ def _robustness(args: argparse.Namespace) -> int:
                                                 f"tree {job.previous['tree'].get('digest')}")  # fmt: skip
         print(f"wrote {job.record} ({seconds:.0f} s{lent})")
 
-    rb.run_all(todo, tree, digest, args.device, args.threads, report, _progress("levels"))
+    rb.run_all(todo, tree, digest, args.device, args.threads, report, _progress("levels"), levels)
     t = table.build(Path(args.out), args.preset, name, args.protocol, seeds=args.seeds,
                     runs_dir=Path(args.runs), baseline=args.baseline)  # fmt: skip
     for path in table.write_all(t, Path(args.tables or f"results/tables/{args.preset}")):

@@ -160,7 +160,6 @@ def fog(scan: Scan, beta: float, rng: np.random.Generator) -> Scan:
 
 def wet_ground(scan: Scan, level: tuple[float, float], rng: np.random.Generator) -> Scan:
     """A water film of ``level = (water_mm, floor)``, then Robo3D's noise floor (module docstring)."""
-    from . import portable as pm
     from .synth import weather
 
     water_mm, floor = level
@@ -168,11 +167,17 @@ def wet_ground(scan: Scan, level: tuple[float, float], rng: np.random.Generator)
     line = noise_line(scan) if floor > 0 else None
     if line is None:
         return wet
-    r = pm.norm3(wet.xyz)
-    cos = np.clip(-wet.xyz[:, 2] / np.maximum(r, 1e-6), 1e-3, 1.0)
-    threshold = floor * np.maximum(line[0] * r + line[1], 0.0)
-    lost = np.isin(wet.raw_labels, weather.GROUND) & (wet.points[:, 3] / cos < threshold)
+    r, reflectance = _flat_earth(wet)
+    lost = np.isin(wet.raw_labels, weather.GROUND) & (reflectance < floor * np.maximum(line[0] * r + line[1], 0.0))
     return _keep(wet, ~lost)
+
+
+def _flat_earth(scan: Scan) -> tuple[np.ndarray, np.ndarray]:
+    """Each point's range ``R`` and intensity over ``cos theta``, ``theta = arccos(-z / R)`` (flat earth)."""
+    from . import portable as pm
+
+    r = pm.norm3(scan.xyz)
+    return r, scan.points[:, 3] / np.clip(-scan.xyz[:, 2] / np.maximum(r, 1e-6), 1e-3, 1.0)
 
 
 def noise_line(scan: Scan) -> tuple[float, float] | None:
@@ -183,18 +188,15 @@ def noise_line(scan: Scan) -> tuple[float, float] | None:
     ``math.fsum`` (correctly rounded), so the line is the same bits on every machine."""
     import math
 
-    from . import portable as pm
     from .synth.weather import GROUND
 
-    r = pm.norm3(scan.xyz)
+    r, reflectance = _flat_earth(scan)
     ground = np.isin(scan.raw_labels, GROUND) & (r >= 10.0) & (r < 70.0)
     if not ground.any():
         return None
-    rg = r[ground]
-    value = scan.points[ground, 3] / np.clip(-scan.xyz[ground, 2] / rg, 1e-3, 1.0)
-    column = np.floor(rg).astype(np.int64) - 10
+    column = np.floor(r[ground]).astype(np.int64) - 10
     lowest = np.full(60, np.inf)
-    np.minimum.at(lowest, column, value)
+    np.minimum.at(lowest, column, reflectance[ground])
     x = np.flatnonzero(np.isfinite(lowest)) + 10.5  # the column's centre
     y = lowest[np.isfinite(lowest)]
     if len(x) < 2:

@@ -34,6 +34,7 @@ mRR from the resampled sums (:func:`paired_differences`).
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import sys
@@ -182,9 +183,6 @@ def plan(
     return todo, done
 
 
-_LEVELS_OF_ROOT: dict[str, dict[str, str] | None] = {}
-
-
 def previous_levels(record: Mapping[str, Any]) -> dict[str, str]:
     """The level digests of the tree ``record`` was evaluated on: the ones it keeps, or, for a record made
     before records kept them, those of its tree's folder where that is still the same tree (its digest
@@ -192,17 +190,17 @@ def previous_levels(record: Mapping[str, Any]) -> dict[str, str]:
     tree = record["tree"]
     if isinstance(tree.get("levels"), dict):
         return dict(tree["levels"])
-    root = str(tree.get("root") or "")
-    if root not in _LEVELS_OF_ROOT:
-        _LEVELS_OF_ROOT[root] = None
-        try:
-            old = open_tree(root) if root else None
-        except StfbenchError:
-            old = None
-        if old is not None:
-            levels = level_digests(old)
-            _LEVELS_OF_ROOT[root] = levels if tree_digest(old, levels) == tree.get("digest") else None
-    return dict(_LEVELS_OF_ROOT[root] or {})
+    return dict(_levels_at(str(tree.get("root") or ""), str(tree.get("digest"))))
+
+
+@functools.lru_cache(maxsize=8)  # the records of one study share one old tree: read it once
+def _levels_at(root: str, digest: str) -> tuple[tuple[str, str], ...]:
+    try:
+        old = open_tree(root) if root else None
+    except StfbenchError:
+        return ()
+    levels = level_digests(old) if old is not None else {}
+    return tuple(levels.items()) if levels and tree_digest(old, levels) == digest else ()
 
 
 def require_checkpoints(jobs: Sequence[Job]) -> None:
@@ -500,7 +498,7 @@ def load_robustness(folder: Path) -> dict[int, dict[str, Any]]:
 
 def run_all(
     jobs: Sequence[Job], tree: CorruptedTree, digest: str, device: str = "cpu", threads: int = 1,
-    report: Callable[[Job, float], None] | None = None, progress=None,
+    report: Callable[[Job, float], None] | None = None, progress=None, levels: Mapping[str, str] | None = None,
 ) -> None:  # fmt: skip
     """Evaluate ``jobs`` one after another (each record is written as it finishes, so an interrupted
     evaluation keeps the finished ones and the same command goes on). Each holds its record's lock, as
@@ -511,7 +509,7 @@ def run_all(
     from .records import RecordLock
 
     configure_torch(threads, device)
-    levels = level_digests(tree) if jobs else {}
+    levels = level_digests(tree) if jobs and levels is None else levels  # (the caller's, from its digest)
     for job in jobs:
         t0 = time.perf_counter()
         try:

@@ -27,7 +27,7 @@ weather). Two statistics are built on them (issue #12):
   baseline. Against the in-domain part the target scans and the held-out source scans are drawn each on
   their own; against the clear target a drawn street counts in both parts (target scan ``j`` is
   clear-target scan ``j`` after the weather), so the ratio's interval holds the weather's effect and
-  not the spread between streets.
+  not the spread between streets (where a target scan has no clear street, the two are drawn apart).
 * *Weather drop* ``mIoU_w(target) - mIoU(clear target over the same streets)`` per seed: target scan
   ``j`` is clear-target scan ``j`` after the weather, so the pair differs by the weather alone; it is
   bootstrapped over seeds and streets, each drawn street counting in both terms.

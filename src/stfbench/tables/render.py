@@ -340,8 +340,7 @@ def as_json(tables: list[Table]) -> dict[str, Any]:
     def drop(d: Difference | None) -> dict[str, Any] | None:
         """A weather's drop from the clear target is a change, not a comparison of methods: no
         P(improvement) (the share of draws in which the weather helped would read as a method's)."""
-        return None if d is None else {"mean": d.mean, "ci95": [d.low, d.high], "significant": d.significant,
-                                       "seeds": list(d.seeds)}  # fmt: skip
+        return None if d is None else {k: v for k, v in diff(d).items() if k != "p_improvement"}
 
     return {
         "format": "stfbench-tables/1",
