@@ -549,7 +549,7 @@ class Scorer:
         self.source = study.source
         self.labels = {r.method: r.label for r in study.rows if not r.sets and r.source is None}
         self.progress = progress
-        self._tree: tuple[CorruptedTree, str] | None = None
+        self._tree: tuple[CorruptedTree, str, dict[str, str]] | None = None
 
     def wants(self, run: Mapping[str, Any]) -> bool:
         """Whether ``run`` is a row of Table I on this preset and of a scored seed."""
@@ -564,10 +564,10 @@ class Scorer:
         label = self.labels[run["config"]["method"]]
         what = f"{label} seed {run['config']['seed']}"
         try:
-            tree, digest = self.tree()
+            tree, digest, levels = self.tree()
             todo, _ = plan([(label, run)], tree, digest, self.out, self.checkpoints)
             t0 = time.perf_counter()
-            run_all(todo, tree, digest, progress=self.progress)
+            run_all(todo, tree, digest, progress=self.progress, levels=levels)
         except StfbenchError as err:
             return Said(f"robustness: {what} not scored: {err}", failed=True)
         except Exception as err:  # a damaged checkpoint, a full disk: said, and the study goes on
@@ -579,10 +579,12 @@ class Scorer:
             return None
         return Said(f"robustness: wrote {todo[0].record} ({time.perf_counter() - t0:.0f} s)")
 
-    def tree(self) -> tuple[CorruptedTree, str]:
+    def tree(self) -> tuple[CorruptedTree, str, dict[str, str]]:
+        """The default tree, its digest and its levels' digests: hashed once a study."""
         if self._tree is None:
             tree = default_tree(self.preset, progress=self.progress)
-            self._tree = tree, tree_digest(tree)
+            levels = level_digests(tree)
+            self._tree = tree, tree_digest(tree, levels), levels
         return self._tree
 
 
