@@ -8,7 +8,9 @@ From the paper and its released code (``gzgzys9887/DGLSS``: ``datasets/augmentor
   rings (19 to 44) are kept, chosen uniformly without replacement, and the points of the others dropped;
   one augmented copy per scan, every time. Both views share the scan-level transform (here the
   engine's base augmentation, applied before the view is made). Rings here are the rows of a 64-row
-  range image over the HDL-64's field of view (+3 to -25 degrees; the released code uses +3.2 to -23.6).
+  range image over the HDL-64's field of view (+3 to -25 degrees; the released code uses +3.2 to -23.6):
+  elevation bins, not lasers (the HDL-64's lasers are not evenly spaced: on a synthetic ``hdl64e`` scan
+  48 bins hold one laser, 8 hold two and 8 none), as in the release.
 * **SIFC** (sparsity-invariant feature consistency, weight ``sifc_weight``, released 1): for points the
   sparse view keeps, ``|f_orig - f_aug|``; for the points it dropped, a target from the ``k`` = 3
   nearest kept points, weights ``1 / (d + 1e-7)``, zeroed where the original features of the point and

@@ -23,10 +23,11 @@ Paper (Algorithm 1, eqs 1-7), with the decisions where it is silent:
   whatever predicts the value of a drop (every region's cues are computed without gradient to choose
   one, and only on greedy steps: an exploring step never reads them; the chosen region's are recomputed
   with gradient); the Q-network itself learns from its replay memory.
-* Regions: ``region``-metre cells; ``F_k`` = mean ``g`` over the region's pooled points, mean d1n and
-  d2n, ``log1p(points) / 5``; state ``[F_k, u_k, u]`` with ``u`` the SJ branch's mean softmax entropy
-  (region and scan). DQN over (region, ratio in 0.1, 0.3, 0.5) as :class:`stfbench.pointdrop.RegionDQN`
-  (GA-PointDrop's released hyper-parameters; epsilon decay sized to the preset, ``eps_decay``).
+* Regions: ``region``-metre cells; ``F_k`` = mean ``g`` over the region's pooled voxels (one vote per
+  voxel, where the paper averages over points), their mean d1n and d2n, ``log1p(points) / 5``; state
+  ``[F_k, u_k, u]`` with ``u`` the SJ branch's mean softmax entropy (region and scan). DQN over
+  (region, ratio in 0.1, 0.3, 0.5) as :class:`stfbench.pointdrop.RegionDQN` (GA-PointDrop's released
+  hyper-parameters; epsilon decay sized to the preset, ``eps_decay``).
   Reward ``L_drop - L_sj - lambda gt_ratio`` with ``gt_ratio`` the region's share of thing points
   (``gt_ratio=released``: every label but car, ignore included, the released code's bug).
 * Loss (eqs 4-7): ``L_before + alpha L_after + eta L_ent``; class weights ``w_c = (n_c + 1)^-1/2`` of

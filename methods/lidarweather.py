@@ -21,9 +21,11 @@ Variants (``--set lpd=...``):
   drop ratios ``(0.1, 0.3, 0.5)``, reward ``L_drop - L_sj - lambda * gt_ratio``. ``gt_ratio=things``
   (default) counts the region's thing-class points, the paper's intent of sparing rare objects;
   ``gt_ratio=released`` counts what GA-PointDrop's code counts, every label but car, ignore included (a
-  bug: it rewards dropping car-dominated regions). Epsilon decays from 0.9 to 0.05 over ``eps_decay``
-  of the preset's samples (default 0.2: the released 3000 samples would end exploration after a few
-  dozen scans at CPU scale).
+  bug: it rewards dropping car-dominated regions). Epsilon is ``0.05 + 0.85 exp(-t / T)``, ``t`` counting
+  samples, with the time constant ``T`` = ``eps_decay`` of the preset's samples (default 0.2: epsilon
+  is 0.36 after a fifth of the run and 0.06 at its end). The released ``T`` of 3000 samples is about
+  4 % of the released run's samples: that share would end exploration after a few dozen scans here (80
+  of the cpu preset's 2000), and 3000 samples as such would leave epsilon at 0.49 when the cpu run ends.
 """
 
 from __future__ import annotations

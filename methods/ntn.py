@@ -16,6 +16,9 @@ per-beam aggregates. Every choice below is ours, documented so it can be changed
   surviving point's beam, so the two views' beams correspond.
 * Beams: the row of the point in a 64-row range image of the clean scan (the HDL-64's vertical field of
   view, +3 to -25 degrees, as :func:`stfbench.geometry.beam_rows`), since SemanticKITTI stores no ring.
+  They are elevation bins, not lasers: the HDL-64's lasers are not evenly spaced, so on a synthetic
+  ``hdl64e`` scan 48 bins hold one laser, 8 hold two and 8 none (counted against
+  :func:`stfbench.geometry.stored_rings`); a beam's aggregate may then mix two lasers.
 * Superclasses (:data:`SUPERCLASSES`): vehicle (car, truck, other-vehicle), two-wheeler (bicycle,
   motorcycle), human (person, bicyclist, motorcyclist), flat (road, parking, sidewalk, other-ground),
   construction (building, fence), nature (vegetation, trunk, terrain), object (pole, traffic-sign): the

@@ -261,7 +261,7 @@ def test_lidarweather_released_drops_half_the_points_with_probability_epsilon():
     rng = np.random.default_rng(0)
     sizes = [len(method._released_drop([a], rng)[0]) for _ in range(400)]
     dropped = np.mean([s < 1500 for s in sizes])
-    assert 0.02 <= dropped <= 0.2  # epsilon decays from 0.9 to 0.05 within the first ~3 samples of 200
+    assert 0.02 <= dropped <= 0.2  # epsilon 0.05 + 0.85 exp(-t / 2.8), 2.8 = 1.4 % of 200 samples: ~0.057
     assert all(s == 2000 or 800 < s < 1200 for s in sizes)
 
 
