@@ -125,6 +125,7 @@ STUDIES: Registry[Study] = Registry.of(
               None, "Source-only", CLASS_NAMES, "table1", ordering=ORDERING, references=(ORACLE,)),
         Study("wk", "Window W and neighbours K of the adapter (Table II layout)", "synthetic-kitti", (
             Row("LiDARWeather", "lidarweather", paper="LiDARWeather"),
+            Row("NTN", "ntn", paper="No Thing, Nothing"),  # Table I's runs: none trained for this table
             Row("Ours (W=256, K=8)", "lga", {"k": "8"}, paper="Ours (W=256, K=8)"),
             Row("Ours (W=256, K=16)", "lga", {}, paper="Ours (W=256, K=16)"),
             Row("Ours (W=512, K=8)", "lga", {"window": "512", "k": "8"}, paper="Ours (W=512, K=8)"),
