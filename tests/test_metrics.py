@@ -175,3 +175,17 @@ def test_the_mean_iou_the_tables_and_the_bootstrap_average_is_each_protocols_by_
     for (protocol, subset), value in expected.items():
         assert float(mean_iou(m, protocol, subset)) == pytest.approx(value), (protocol, subset)
         assert ConfusionMatrix(19, m).score(protocol, subset).miou == pytest.approx(value)
+
+
+def test_precision_is_over_the_points_predicted_a_class_and_recall_over_the_points_that_are_it():
+    from stfbench.metrics import precision_recall
+
+    m = np.zeros((19, 19), np.int64)
+    m[0, 0], m[8, 0], m[0, 8], m[8, 8] = 6, 18, 2, 30  # car: 6 of 24 labelled car are car; 6 of 8 cars found
+    precision, recall = precision_recall(np.stack([m, m]))  # a stack: per matrix
+    assert precision[1, 0] == pytest.approx(6 / 24) and recall[1, 0] == pytest.approx(6 / 8)
+    assert precision[0, 8] == pytest.approx(30 / 32) and recall[0, 8] == pytest.approx(30 / 48)
+    assert np.isnan(precision[0, 1]) and np.isnan(recall[0, 1])  # bicycle: none there, none predicted
+    m[1, 0] = 4  # four bicycles labelled car: bicycle's recall 0, its precision still undefined
+    precision, recall = precision_recall(m)
+    assert recall[1] == 0 and np.isnan(precision[1]) and precision[0] == pytest.approx(6 / 28)

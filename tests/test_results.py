@@ -69,9 +69,9 @@ def test_the_cpu_study_covers_every_method_with_five_seeds_and_every_ablation_ro
     assert {line.variant.split("[")[0] for line in compare.lines} | {METHODS[m].name for m in METHODS
             if METHODS[m].label in pending} == set(METHODS)  # fmt: skip
     assert all(line.miou.seeds == (0, 1, 2, 3, 4) for line in compare.lines)
-    bridge = [r.label for r in STUDIES["bridge"].rows if r.label in pending or r.label in pending_rows]
     for table in regenerated["ablation"] + regenerated["synlidar"] + regenerated["bridge"]:
-        missing = {"synlidar": pending, "components": components, "bridge": bridge}.get(table.name, [])
+        rows = STUDIES[table.name].rows  # Table IV's: one per registered method
+        missing = [r.label for r in rows if r.label in pending or r.label in pending_rows]
         assert table.missing == missing and all(line.miou.n >= 3 for line in table.lines), table.name
     assert len(regenerated["ablation"][1].lines) == len(STUDIES["components"].rows) - len(components)
     plain = [t for t in regenerated["compare"] if t.name == "plain_ce"]

@@ -686,3 +686,34 @@ def test_the_analysis_layer_imports_without_torch():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "False"
+
+
+def test_a_shift_names_the_class_that_moved_most_and_whether_false_positives_or_misses_moved_it(tmp_path):
+    from stfbench.tables.build import shifts
+
+    def scan(car_hits=20, road_as_car=10, car_as_road=0) -> ConfusionMatrix:
+        m = np.zeros((19, 19), np.int64)
+        m[0, 0], m[8, 0], m[0, 8], m[8, 8], m[9, 9] = car_hits, road_as_car, car_as_road, 200, 50
+        return ConfusionMatrix(19, m)
+
+    made = {"source_only": {}, "polarmix": {"road_as_car": 70}, "dropout": {"car_hits": 8, "car_as_road": 12}}
+    recs = {m: [record(m, s, [scan(**kw)] * 4) for s in range(2)] for m, kw in made.items()}
+    labels = {"source_only": "Source-only", "polarmix": "PolarMix", "dropout": "Dropout"}
+    base, pasted, missed = (runs_of(labels[m], recs[m]) for m in made)
+    got = {x.label: x for x in shifts([base, pasted, missed], base, "semantickitti")}
+    assert set(got) == {"PolarMix", "Dropout"} and {x.cls for x in got.values()} == {"car"}  # road moved less
+    fp, fn = got["PolarMix"], got["Dropout"]  # road labelled car: false positives; cars labelled road: misses
+    assert (fp.row["iou"].mean, fp.base["iou"].mean) == pytest.approx((100 * 20 / 90, 100 * 20 / 30))
+    assert fp.row["recall"].mean == fp.base["recall"].mean == 100
+    assert fp.row["precision"].mean == pytest.approx(100 * 20 / 90)
+    assert (fp.row["labelled"].mean, fp.base["labelled"].mean) == pytest.approx((90 / 20, 30 / 20))
+    assert (fn.row["recall"].mean, fn.row["precision"].mean) == pytest.approx((100 * 8 / 20, 100 * 8 / 18))
+    assert fn.row["iou"].seeds == (0, 1) and shifts([base], base, "semantickitti") == []  # none for the baseline
+    for rec in (r for rs in recs.values() for r in rs):
+        write(tmp_path / "runs", rec)
+    (table,) = build("compare", tmp_path / "runs", reps=50)
+    block = render([table], "markdown").split("Where each row's target IoU moved most")[1]
+    row = next(r for r in block.splitlines() if r.startswith("| PolarMix"))
+    assert [c.strip() for c in row.split("|")[1:-1]] == [
+        "PolarMix", "car", "22.2 (66.7)", "-44.4", "22.2 (66.7)", "100.0 (100.0)", "4.50 (1.50)"]  # fmt: skip
+    assert [x["class"] for x in json.loads(render([table], "json"))["tables"][0]["shifts"]] == ["car", "car"]

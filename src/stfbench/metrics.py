@@ -84,6 +84,16 @@ def mean_iou_of_counts(counts: np.ndarray, protocol: str = "semantickitti", subs
         return np.where(n > 0, np.nansum(iou, -1) / np.maximum(n, 1), np.nan)
 
 
+def precision_recall(matrices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per class of a ``(..., C, C)`` stack: precision ``tp / (tp + fp)`` (of the points predicted ``c``,
+    the share that are ``c``) and recall ``tp / (tp + fn)`` (of the points that are ``c``, the share
+    predicted ``c``); NaN where nothing is predicted, or nothing is, ``c``. An IoU says that a class got
+    worse; these say whether from false positives or from misses."""
+    tp, truth, predicted = np.moveaxis(iou_counts(matrices).astype(np.float64), -2, 0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(predicted > 0, tp / predicted, np.nan), np.where(truth > 0, tp / truth, np.nan)
+
+
 @dataclass(frozen=True)
 class IoUReport:
     """Per-class IoU and their mean under one protocol; ``averaged`` says which classes entered it."""

@@ -16,7 +16,12 @@ study's reference rows (the Oracle, trained on the STF-like train split with its
 IV add a *resilience* block: per row the three mIoUs and the ratios target / in-domain and target /
 clear target, with paired intervals against the baseline (:func:`stfbench.stats.resilience`); the
 weather table adds each weather's *drop* from the clear target over the same streets
-(:func:`stfbench.stats.weather_drop`).
+(:func:`stfbench.stats.weather_drop`). Every table with class columns adds a *shift* block: for each row
+paired with the baseline, the class whose target IoU moved most against it (the largest
+``|mean_k IoU_c(k) - IoU_c^baseline(k)|`` over the common seeds), with both rows' precision, recall and
+points labelled that class per point that is it (:func:`stfbench.metrics.precision_recall`), so that an
+IoU lost to false positives is told apart from one lost to misses. It has no interval: read it beside
+that class's cells and their spread.
 
 Every record of a table must share one schedule and one data fingerprint (the protocol's identical
 schedules); a table over mixed records is refused. A record that cannot be read fails the table, naming
@@ -28,14 +33,17 @@ stated under the table with how many runs each has, and so is what the runs cost
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass, field
 from itertools import pairwise
 from pathlib import Path
 from statistics import median
 from typing import Any
 
+import numpy as np
+
 from ..errors import StfbenchError
-from ..metrics import ALL
+from ..metrics import ALL, class_iou, iou_counts, precision_recall
 from ..records import read_record, run_parts, seed_records, variant_folder
 from ..registry import Registry
 from ..stats import Cell, Difference, Runs, paired_difference, paired_resilience_difference, resilience, weather_drop
@@ -95,6 +103,22 @@ class Resilience:
     diff_clear: Difference | None
 
 
+#: What a shift (:class:`Shift`) shows of a class, per row: IoU, precision and recall in percent, and
+#: the points labelled the class per point that is it (a ratio).
+RATES = ("iou", "precision", "recall", "labelled")
+
+
+@dataclass
+class Shift:
+    """Where one row's target IoU moved most against the baseline (module docstring): that class's
+    :data:`RATES` for the row and for the baseline, over the seeds both have."""
+
+    label: str
+    cls: str
+    row: dict[str, Cell]
+    base: dict[str, Cell]
+
+
 #: The reference parts of the baseline's records shown in the reference block, with their row labels.
 REFERENCE_PARTS = (
     ("in_domain", "In-domain: {baseline} on the held-out source scans (clear)"),
@@ -121,6 +145,7 @@ class Table:
     references: list[Line] = field(default_factory=list)  # reference block: no differences (module docstring)
     resilience: list[Resilience] = field(default_factory=list)
     drops: list[Line] = field(default_factory=list)  # weather table: each weather's drop from the clear target
+    shifts: list[Shift] = field(default_factory=list)  # class tables: where each row's IoU moved most
 
     @property
     def baseline(self) -> str:
@@ -314,7 +339,8 @@ def build(
             notes.append(f"The paper's rows are not shown: {PAPER_DIR / study.paper}.json was not found.")
         tables.append(Table(study.name, study.title, study.columns, headers, lines, study, study_preset, protocol,
                             paper=paper, missing=missing, notes=notes, ordering=ordering, unordered=unordered,
-                            references=references, resilience=_resilience(runs, base, protocol, reps)))  # fmt: skip
+                            references=references, resilience=_resilience(runs, base, protocol, reps),
+                            shifts=shifts(runs, base, protocol)))  # fmt: skip
     return tables
 
 
@@ -362,6 +388,41 @@ def learned_classes(base: Runs) -> str:
 def _class_line(label: str, r: Runs, study: Study, protocol: str, part: str = "target", diff=None) -> Line:
     iou = r.class_iou(ALL, protocol, part)
     return Line(label, r.variant, {c: iou[c] for c in study.columns}, r.miou(ALL, protocol, part), diff)
+
+
+def class_rates(r: Runs, seeds: tuple[int, ...], protocol: str) -> dict[str, np.ndarray]:
+    """Per seed of ``seeds`` and class (``(S, C)`` arrays): the target's :data:`RATES`, each from the seed's
+    summed confusion matrix (NaN where undefined: a class never predicted has no precision)."""
+    out: dict[str, list[np.ndarray]] = {k: [] for k in RATES}
+    for s in seeds:
+        m = r.matrices(s).sum(0)
+        precision, recall = precision_recall(m)
+        _, truth, predicted = iou_counts(m).astype(np.float64)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            labelled = np.where(truth > 0, predicted / truth, math.nan)
+        for k, v in zip(RATES, (100 * class_iou(m, protocol), 100 * precision, 100 * recall, labelled), strict=True):
+            out[k].append(v)
+    return {k: np.stack(v) for k, v in out.items()}
+
+
+def shifts(runs: list[Runs], base: Runs | None, protocol: str) -> list[Shift]:
+    """The shift block (module docstring): one :class:`Shift` per row paired with ``base``."""
+    out = []
+    for r in runs:
+        if not _paired(r, base) or not (r.has(ALL) and base.has(ALL)):
+            continue
+        seeds = tuple(sorted(set(r.seeds) & set(base.seeds)))
+        mine, theirs = class_rates(r, seeds, protocol), class_rates(base, seeds, protocol)
+        moved = np.abs((mine["iou"] - theirs["iou"]).mean(0))
+        if np.isnan(moved).all():
+            continue
+        c = int(np.nanargmax(moved))
+
+        def cells(rates: dict[str, np.ndarray], c=c, seeds=seeds) -> dict[str, Cell]:
+            return {k: Cell(tuple(float(x) for x in v[:, c]), seeds) for k, v in rates.items()}
+
+        out.append(Shift(r.label, CLASS_NAMES[c], cells(mine), cells(theirs)))
+    return out
 
 
 def _resilience(runs: list[Runs], base: Runs | None, protocol: str, reps: int) -> list[Resilience]:

@@ -15,7 +15,7 @@ from ..errors import StfbenchError
 from ..formats import write_bytes_atomic
 from ..metrics import ALL
 from ..stats import Cell, Difference
-from .build import _SHORT, Resilience, Table, paper_notes
+from .build import _SHORT, Resilience, Shift, Table, paper_notes
 
 FORMATS = ("markdown", "latex", "csv", "json")
 
@@ -91,6 +91,10 @@ def markdown(tables: list[Table], reported: bool = True) -> str:
             out.append(f"\n*{resilience_note(t)}*\n")
             out.append(tabulate([_resilience_row(r) for r in t.resilience], headers=RESILIENCE_HEAD,
                                 tablefmt="github", disable_numparse=True))  # fmt: skip
+        if t.shifts:
+            out.append(f"\n*{shift_note(t)}*\n")
+            out.append(tabulate([_shift_row(x) for x in t.shifts], headers=SHIFT_HEAD, tablefmt="github",
+                                disable_numparse=True))  # fmt: skip
         if t.ordering:
             out.append("\n" + ordering_text(t))
         if t.paper and reported:
@@ -138,6 +142,34 @@ def _resilience_row(r: Resilience) -> list[str]:
     return [r.label, _pm(r.in_domain), _pm(r.clear), _pm(r.target),
             _ratio(r.vs_in_domain), _ratio_diff(r.diff_in_domain, baseline),
             _ratio(r.vs_clear), _ratio_diff(r.diff_clear, baseline)]  # fmt: skip
+
+
+SHIFT_HEAD = ("method", "class", "IoU", "Δ IoU", "precision", "recall", "labelled / true")
+
+
+def shift_note(t: Table) -> str:
+    return (
+        f"Where each row's target IoU moved most against {t.baseline}: the class of the largest mean change "
+        "over the seeds both have, its IoU, precision (of the points labelled the class, the share that are "
+        "it), recall (of the points that are it, the share labelled it) and points labelled it per point "
+        f"that is it; {t.baseline}'s in parentheses, means over those seeds (a seed that labelled no point "
+        "the class has no precision and is left out of its mean), no interval (read the class's cells above)"
+    )
+
+
+def _shift_row(x: Shift) -> list[str]:
+    def pair(key: str, fmt: str) -> str:  # a seed that never labelled the class has no precision: left out
+        mine, theirs = (_defined_mean(c) for c in (x.row[key], x.base[key]))
+        return "-" if math.isnan(mine) else f"{mine:{fmt}} ({'-' if math.isnan(theirs) else format(theirs, fmt)})"
+
+    change = x.row["iou"].mean - x.base["iou"].mean
+    return [x.label, x.cls, pair("iou", ".1f"), f"{change:+.1f}", pair("precision", ".1f"), pair("recall", ".1f"),
+            pair("labelled", ".2f")]  # fmt: skip
+
+
+def _defined_mean(cell: Cell) -> float:
+    values = [v for v in cell.values if not math.isnan(v)]
+    return sum(values) / len(values) if values else math.nan
 
 
 def _interval(d: Difference | None) -> str:
@@ -264,6 +296,8 @@ def latex(tables: list[Table]) -> str:
             out.append(
                 _tex_block(resilience_note(t), list(RESILIENCE_HEAD), [_resilience_row(r) for r in t.resilience])
             )
+        if t.shifts:
+            out.append(_tex_block(shift_note(t), list(SHIFT_HEAD), [_shift_row(x) for x in t.shifts]))
     return "\n\n".join(out) + "\n"
 
 
@@ -398,6 +432,15 @@ def as_json(tables: list[Table]) -> dict[str, Any]:
                     }
                     for r in t.resilience
                 ],
+                "shifts": [
+                    {
+                        "label": x.label,
+                        "class": x.cls,
+                        "row": {k: cell(v) for k, v in x.row.items()},
+                        "baseline": {k: cell(v) for k, v in x.base.items()},
+                    }
+                    for x in t.shifts
+                ],  # fmt: skip
                 "paper_ordering": {
                     "verdict": ordering_verdict(t),
                     "pairs": [{"higher": hi, "lower": lo, "difference": diff(d)} for hi, lo, d in t.ordering],
@@ -475,6 +518,10 @@ def csv_text(tables: list[Table]) -> str:
             ):
                 diff = ["", "", "", ""] if d is None else [_num(x) for x in (d.mean, d.low, d.high, d.p_improvement)]
                 w.writerow([t.name, "resilience", r.label, "", c, *_cell_csv(v), *diff])
+        for x in t.shifts:  # the row's rates of its class, then the baseline's beside them
+            for block, rates in (("shift", x.row), ("shift_baseline", x.base)):
+                for k, v in rates.items():
+                    w.writerow([t.name, block, x.label, "", f"{x.cls}:{k}", *_cell_csv(v), "", "", "", ""])
         for r in (t.paper or {}).get("rows", []):
             for c, v in [*r["iou"].items(), ("mIoU", r["miou"])]:
                 w.writerow([t.name, "reported_by_paper", r["label"], "", c, v, "", "", "", "", "", "", "", ""])
