@@ -440,7 +440,7 @@ def as_json(tables: list[Table]) -> dict[str, Any]:
                         "baseline": {k: cell(v) for k, v in x.base.items()},
                     }
                     for x in t.shifts
-                ],  # fmt: skip
+                ],
                 "paper_ordering": {
                     "verdict": ordering_verdict(t),
                     "pairs": [{"higher": hi, "lower": lo, "difference": diff(d)} for hi, lo, d in t.ordering],
