@@ -675,6 +675,26 @@ def test_study_runs_what_is_missing_then_writes_tables_and_figures(tmp_path, mon
     assert "--robustness scores Table I's runs: study ablation has none" in capsys.readouterr().err
 
 
+def test_a_shift_passes_over_a_class_that_a_protocol_leaves_out_of_some_seed():
+    """Under mmdet3d a class neither true nor predicted in a seed has no IoU there: its change over the
+    seeds is undefined, so it is never the class a shift names, however far it moved in the other seed."""
+    from stfbench.tables.build import shifts
+
+    def scan(bicycles_found=0, bicycles_missed=0, cars_as_road=0) -> ConfusionMatrix:
+        m = np.zeros((19, 19), np.int64)
+        m[0, 0], m[0, 8], m[8, 8] = 20 - cars_as_road, cars_as_road, 200
+        m[1, 1], m[1, 8] = bicycles_found, bicycles_missed
+        return ConfusionMatrix(19, m)
+
+    base = runs_of("Source-only", [record("source_only", s, [scan(bicycles_found=30)] * 4) for s in range(2)])
+    missed = [scan(bicycles_missed=30, cars_as_road=5), scan(cars_as_road=5)]  # seed 1's scans hold no bicycle
+    other = runs_of("Dropout", [record("dropout", s, [missed[s]] * 4) for s in range(2)])
+    (x,) = shifts([base, other], base, "mmdet3d")  # bicycle: 100 -> 0 in seed 0, no IoU in seed 1
+    assert x.cls == "car" and x.row["iou"].mean - x.base["iou"].mean == pytest.approx(-25)  # car: 100 -> 75
+    (y,) = shifts([base, other], base, "semantickitti")  # there the absent class scores 0: bicycle moved most
+    assert y.cls == "bicycle" and y.row["iou"].values == (0, 0)
+
+
 def test_the_analysis_layer_imports_without_torch():
     """Tables, statistics, records and studies are read on machines without the training stack."""
     import subprocess

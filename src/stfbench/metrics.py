@@ -89,7 +89,12 @@ def precision_recall(matrices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     the share that are ``c``) and recall ``tp / (tp + fn)`` (of the points that are ``c``, the share
     predicted ``c``); NaN where nothing is predicted, or nothing is, ``c``. An IoU says that a class got
     worse; these say whether from false positives or from misses."""
-    tp, truth, predicted = np.moveaxis(iou_counts(matrices).astype(np.float64), -2, 0)
+    return precision_recall_of_counts(iou_counts(matrices))
+
+
+def precision_recall_of_counts(counts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`precision_recall` from the ``(..., 3, C)`` :func:`iou_counts` of the matrices."""
+    tp, truth, predicted = np.moveaxis(np.asarray(counts, np.float64), -2, 0)
     with np.errstate(invalid="ignore", divide="ignore"):
         return np.where(predicted > 0, tp / predicted, np.nan), np.where(truth > 0, tp / truth, np.nan)
 

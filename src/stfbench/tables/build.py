@@ -43,7 +43,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import StfbenchError
-from ..metrics import ALL, class_iou, iou_counts, precision_recall
+from ..metrics import ALL, class_iou_of_counts, iou_counts, precision_recall_of_counts
 from ..records import read_record, run_parts, seed_records, variant_folder
 from ..registry import Registry
 from ..stats import Cell, Difference, Runs, paired_difference, paired_resilience_difference, resilience, weather_drop
@@ -395,12 +395,13 @@ def class_rates(r: Runs, seeds: tuple[int, ...], protocol: str) -> dict[str, np.
     summed confusion matrix (NaN where undefined: a class never predicted has no precision)."""
     out: dict[str, list[np.ndarray]] = {k: [] for k in RATES}
     for s in seeds:
-        m = r.matrices(s).sum(0)
-        precision, recall = precision_recall(m)
-        _, truth, predicted = iou_counts(m).astype(np.float64)
+        counts = iou_counts(r.matrices(s).sum(0))
+        precision, recall = precision_recall_of_counts(counts)
+        _, truth, predicted = counts.astype(np.float64)
         with np.errstate(invalid="ignore", divide="ignore"):
             labelled = np.where(truth > 0, predicted / truth, math.nan)
-        for k, v in zip(RATES, (100 * class_iou(m, protocol), 100 * precision, 100 * recall, labelled), strict=True):
+        iou = class_iou_of_counts(counts, protocol)
+        for k, v in zip(RATES, (100 * iou, 100 * precision, 100 * recall, labelled), strict=True):
             out[k].append(v)
     return {k: np.stack(v) for k, v in out.items()}
 
@@ -413,6 +414,8 @@ def shifts(runs: list[Runs], base: Runs | None, protocol: str) -> list[Shift]:
             continue
         seeds = tuple(sorted(set(r.seeds) & set(base.seeds)))
         mine, theirs = class_rates(r, seeds, protocol), class_rates(base, seeds, protocol)
+        # NaN where a protocol leaves the class out of some seed (mmdet3d: neither true nor predicted there),
+        # so the class chosen has an IoU in every seed both have, and its change is always a number
         moved = np.abs((mine["iou"] - theirs["iou"]).mean(0))
         if np.isnan(moved).all():
             continue
