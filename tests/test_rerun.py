@@ -6,6 +6,7 @@ from __future__ import annotations
 import os
 import re
 import shlex
+import signal
 import subprocess
 from pathlib import Path
 
@@ -72,7 +73,10 @@ def drive(tmp_path: Path, **env: str) -> tuple[int, list[str], str]:
     calls, work = tmp_path / "calls.txt", tmp_path / "work"
     env = {**os.environ, "STFBENCH_RERUN_PYTHON": str(fake), "CALLS": str(calls), "INTERRUPT_AT": "",
            "FAIL_AT": "", **env}  # fmt: skip
-    done = subprocess.run(["bash", str(repo / "results" / "rerun.sh"), "HEAD", str(work)], env=env, timeout=60)
+    # SIGINT at its default, as from a terminal: a shell started with it ignored (a background job of a
+    # non-interactive shell, as a CI runner may start the tests) cannot trap it
+    done = subprocess.run(["bash", str(repo / "results" / "rerun.sh"), "HEAD", str(work)], env=env, timeout=60,
+                          preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))  # fmt: skip
     ran = [line.split(" --preset")[0] for line in calls.read_text().splitlines()] if calls.exists() else []
     return done.returncode, ran, (work / "log.txt").read_text()
 
