@@ -103,6 +103,25 @@ def test_every_interval_the_readme_quotes_is_in_a_committed_table(regenerated, r
     assert quoted and [q for q in quoted if q not in tables] == []
 
 
+def test_every_interval_the_interim_section_quotes_is_in_the_rerun_records_tables():
+    """While the rerun is under way the README reads its records so far (``results/runs-next``, the
+    rescored ``results/robustness-rescored``) in its own section; each interval quoted there, like
+    ``+5.35 [+4.16, +6.54]`` or a ratio's ``+0.059 [+0.029, +0.094]``, must be in their tables."""
+    readme = (REPO / "README.md").read_text()
+    if "### The rerun so far" not in readme:
+        pytest.skip("no interim section: the rerun's records have replaced the study's")
+    section = readme[readme.index("### The rerun so far") : readme.index("\nMeasured on this 2-core machine")]
+    number = r"\d+\.\d{1,3}"  # a quote may wrap, and a value without a sign next to an interval is a misquote
+    pattern = rf"[+-]?{number}\s+\[[+-]{number},\s+[+-]{number}\]"
+    quoted = [" ".join(q.split()) for q in re.findall(pattern, section)]
+    from stfbench.tables import robustness
+
+    runs = REPO / "results" / "runs-next"
+    tables = "".join(render(build(name, runs, "cpu"), "markdown") for name in ("compare", "weather"))
+    tables += robustness.markdown(robustness.build(REPO / "results" / "robustness-rescored", "cpu", runs_dir=runs))
+    assert quoted and [q for q in quoted if q not in tables] == []
+
+
 def _benchmarks_section_and_report_rows() -> tuple[str, list[str]]:
     """The README's Benchmarks section, and the table rows of the committed ``results/bench.md``."""
     readme = (REPO / "README.md").read_text()
