@@ -93,12 +93,19 @@ def test_every_committed_record_is_complete_and_names_its_commit_and_a_dirty_one
     assert all(f"{c}+dirty" in notes for c in dirty)
 
 
+def quoted_intervals(prose: str) -> list[str]:
+    """The differences with intervals that ``prose`` quotes (``+2.39 [+1.21, +3.46]``, a ratio's ``+0.059
+    [+0.029, +0.094]``), each on one line however the prose wraps it. A value without a sign next to an
+    interval is kept as it is: no table writes one, so it shows as a misquote."""
+    number = r"\d+\.\d{1,3}"
+    return [" ".join(q.split()) for q in re.findall(rf"[+-]?{number}\s+\[[+-]{number},\s+[+-]{number}\]", prose)]
+
+
 def test_every_interval_the_readme_quotes_is_in_a_committed_table(regenerated, robustness_markdown):
     """The README's prose quotes differences like ``+2.39 [+1.21, +3.46]`` (or the robustness table's
     ``+8.5 [+6.9, +10.4]``); each must be measured."""
     readme = (REPO / "README.md").read_text()
-    prose = readme[readme.index("**What reproduces and what does not") :]
-    quoted = re.findall(r"[+-]\d+\.\d\d? \[[+-]\d+\.\d\d?, [+-]\d+\.\d\d?\]", prose)
+    quoted = quoted_intervals(readme[readme.index("**What reproduces and what does not") :])
     tables = "".join(render(group, "markdown") for group in regenerated.values()) + (robustness_markdown or "")
     assert quoted and [q for q in quoted if q not in tables] == []
 
@@ -110,14 +117,11 @@ def test_every_interval_the_interim_section_quotes_is_in_the_rerun_records_table
     readme = (REPO / "README.md").read_text()
     if "### The rerun so far" not in readme:
         pytest.skip("no interim section: the rerun's records have replaced the study's")
-    section = readme[readme.index("### The rerun so far") : readme.index("\nMeasured on this 2-core machine")]
-    number = r"\d+\.\d{1,3}"  # a quote may wrap, and a value without a sign next to an interval is a misquote
-    pattern = rf"[+-]?{number}\s+\[[+-]{number},\s+[+-]{number}\]"
-    quoted = [" ".join(q.split()) for q in re.findall(pattern, section)]
+    quoted = quoted_intervals(readme[readme.index("### The rerun so far") : readme.index("\nMeasured on this 2-core")])
     from stfbench.tables import robustness
 
-    runs = REPO / "results" / "runs-next"
-    tables = "".join(render(build(name, runs, "cpu"), "markdown") for name in ("compare", "weather"))
+    runs = REPO / "results" / "runs-next"  # the weather table's differences are the compare table's
+    tables = render(build("compare", runs, "cpu"), "markdown")
     tables += robustness.markdown(robustness.build(REPO / "results" / "robustness-rescored", "cpu", runs_dir=runs))
     assert quoted and [q for q in quoted if q not in tables] == []
 
