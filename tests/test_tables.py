@@ -388,6 +388,45 @@ def test_the_weather_table_shows_each_weathers_drop(tmp_path):
     assert drop["ci95"][1] < 0 and "p_improvement" not in drop  # a change the weather makes, not a method's gain
 
 
+def _plain_ce_runs(runs: Path, snow_gain: dict[str, int]) -> Path:
+    """Records of the plain-CE companion of Table I (its own preset folder, ``cpu+plain-ce``): each method in
+    ``snow_gain`` gains that many correct points per class on the snow scans."""
+    plain, weathers = presets.get_preset("cpu+plain-ce"), ["snow", "rain"] * 3
+    for row in STUDIES["plain_ce"].rows:
+        for s in range(3):
+            scans = [cm(20 + s + (snow_gain.get(row.method, 0) if w == "snow" else 0), 10) for w in weathers]
+            rec = record(row.method, s, scans, weathers=weathers, schedule=plain.schedule())
+            rec["config"]["preset"] = plain.name
+            write(runs, rec)
+    return runs
+
+
+def test_the_plain_cross_entropy_table_judges_the_papers_ordering_of_the_rows_it_has(tmp_path):
+    runs = _plain_ce_runs(_study_runs(tmp_path), {"lga": 8, "lidarweather": 4})
+    _, plain = build("compare", runs, reps=200)
+    assert [(hi, lo) for hi, lo, _ in plain.ordering] == [
+        ("Ours (lga)", "LiDARWeather"),
+        ("LiDARWeather", "Source-only"),
+    ]
+    assert plain.unordered == [] and all(d.low > 0 for _, _, d in plain.ordering)  # Dropout is not one of its rows
+
+
+def test_the_weather_table_shows_the_plain_cross_entropy_rows_by_weather_once_they_are_run(tmp_path):
+    """The plain-CE companion of Table I gets its own weather table and figure beside Table I's; before its
+    runs exist the weather table is Table I's alone."""
+    runs = _study_runs(tmp_path)
+    assert [t.name for t in build("weather", runs, reps=50)] == ["weather"]
+    table, companion = build("weather", _plain_ce_runs(runs, {"lidarweather": 8}), reps=200)
+    assert (table.name, companion.name) == ("weather", "weather_plain_ce") and table.preset == "cpu"
+    assert [line.label for line in companion.lines] == [r.label for r in STUDIES["plain_ce"].rows]
+    assert companion.preset == "cpu+plain-ce" and companion.title.endswith("plain cross-entropy")
+    lidarweather = next(line for line in companion.lines if line.label == "LiDARWeather").marks
+    assert lidarweather["snow"].low > 0 and lidarweather["rain"].mean == 0  # its gain, where it is, vs Source-only
+    figures = tmp_path / "figures"
+    assert main(["table", "weather", "--runs", str(runs), "--figures", str(figures)]) == 0
+    assert {p.name for p in figures.glob("*.png")} == {"weather_miou.png", "weather_plain_ce_miou.png"}
+
+
 def test_the_bridge_check_shows_where_unimixs_gain_needs_a_weather_in_its_bridge(tmp_path):
     """Every row averages the study's three seeds, although Source-only and UniMix have five (Table I's);
     the row without snow in its bridge falls against UniMix on the snow scans alone."""

@@ -70,7 +70,7 @@ def study_figures(tables: Mapping[str, list[Table]], out_dir: Path) -> list[Path
     for name, group in tables.items():
         for t in group:
             if not t.miou_column:  # by weather: weather, bridge
-                out.append(weather_bars(t, Path(out_dir) / f"{name}_miou.png"))
+                out.append(weather_bars(t, Path(out_dir) / f"{t.name}_miou.png"))  # weather, weather_plain_ce
             elif name in ("compare", "synlidar"):
                 out.append(class_bars(t, Path(out_dir) / f"{t.name}_classes.png"))  # compare, plain_ce, synlidar
             else:

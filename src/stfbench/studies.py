@@ -16,7 +16,8 @@ study          rows                                        source               
 ``plain_ce`` reruns three rows of Table I under the papers' plain cross-entropy (the preset with the
 change ``plain-ce`` of :data:`stfbench.engine.presets.CHANGES`, records under ``<preset>+plain-ce``):
 where the recipe's base loss is class weighted, lga's own class weights (its eq. 4) would otherwise be
-neither credited twice nor hidden (issue #12).
+neither credited twice nor hidden (issue #12). Its table judges the paper's ordering of the rows it has
+(lga > LiDARWeather > Source-only), and ``stfbench table weather`` shows it by weather beside Table I.
 
 ``bridge`` asks whether UniMix's gain needs the target's own corruption model: on the synthetic target
 its bridge scans come from the very simulator that made the target's weather (:mod:`stfbench_methods.unimix`),
@@ -148,7 +149,8 @@ STUDIES: Registry[Study] = Registry.of(
               references=(ORACLE,)),
         Study("plain_ce", "Table I rows under the papers' plain cross-entropy", "synthetic-kitti", (
             Row("Source-only", "source_only"), Row("LiDARWeather", "lidarweather"), Row("Ours (lga)", "lga"),
-        ), "Source-only", CLASS_NAMES, None, seeds=(0, 1, 2), schedule="plain-ce"),
+        ), "Source-only", CLASS_NAMES, None, ordering=("Ours (lga)", "LiDARWeather", "Source-only"),
+              seeds=(0, 1, 2), schedule="plain-ce"),  # ORDERING, of the rows it has
         Study("bridge", "UniMix with one weather family held out of its bridge (not in the paper)",
               "synthetic-kitti", (
             Row("Source-only", "source_only"), Row("UniMix", "unimix"),

@@ -65,12 +65,12 @@ class TableKind:
 
 
 #: The tables ``stfbench table NAME``, ``stfbench study`` and the nox sessions know: ``weather`` is
-#: ``compare`` by weather, ``ablation`` is ``wk`` and ``components``.
+#: ``compare`` (and its plain-CE companion, once run) by weather, ``ablation`` is ``wk`` and ``components``.
 TABLES: Registry[TableKind] = Registry.of(
     "table",
     (
         TableKind("compare", ("compare", "plain_ce")),
-        TableKind("weather", ("compare",), by_weather=True),
+        TableKind("weather", ("compare", "plain_ce"), by_weather=True),
         TableKind("ablation", ("wk", "components")),
         TableKind("synlidar", ("synlidar",)),
         TableKind("bridge", ("bridge",), by_weather=True),
@@ -296,8 +296,6 @@ def build(
     tables = []
     for study_name in kind.studies:
         study = STUDIES[study_name]
-        if study.schedule is not None and kind.by_weather:
-            continue
         study_preset = study.preset(preset)
         runs, missing, notes = load_runs(study, runs_dir, study_preset, skip_unreadable)
         if not runs and study_name != kind.studies[0]:
@@ -313,9 +311,8 @@ def build(
             notes.append(f"Reference rows not run yet: {', '.join(refs_missing)}.")
         notes += seeds_notes(runs, base)
         if kind.by_weather:
-            tables.append(
-                _weather_table(kind.name, study, runs, base, refs, missing, notes, study_preset, protocol, reps)
-            )
+            name = kind.name if study_name == kind.studies[0] else f"{kind.name}_{study_name}"  # weather_plain_ce
+            tables.append(_weather_table(name, study, runs, base, refs, missing, notes, study_preset, protocol, reps))
             continue
         lines = []
         for r in runs:
