@@ -37,7 +37,7 @@ def cm(correct: int, wrong: int, classes=(0, 8, 9)) -> ConfusionMatrix:
 def record(
     method: str, seed: int, scans: list[ConfusionMatrix], sets=None, schedule=None, weathers=None,
     in_domain: list[ConfusionMatrix] | None = None, clear: list[ConfusionMatrix] | None = None,
-    source: str = "synthetic-kitti",
+    source: str = "synthetic-kitti", preset: str = "cpu",
 ) -> dict:  # fmt: skip
     """A complete run record; ``in_domain`` and ``clear`` are the held-out source and clear-target scans
     (clear-target scan ``j`` is target scan ``j`` before the weather)."""
@@ -52,7 +52,7 @@ def record(
             "method": method,
             "variant": variant_name(cls, params),
             "seed": seed,
-            "preset": "cpu",
+            "preset": preset,
             "source": source,
             "target": "synthetic-stf",
             "schedule": schedule or SCHEDULE,
@@ -395,9 +395,7 @@ def _plain_ce_runs(runs: Path, snow_gain: dict[str, int]) -> Path:
     for row in STUDIES["plain_ce"].rows:
         for s in range(3):
             scans = [cm(20 + s + (snow_gain.get(row.method, 0) if w == "snow" else 0), 10) for w in weathers]
-            rec = record(row.method, s, scans, weathers=weathers, schedule=plain.schedule())
-            rec["config"]["preset"] = plain.name
-            write(runs, rec)
+            write(runs, record(row.method, s, scans, weathers=weathers, schedule=plain.schedule(), preset=plain.name))
     return runs
 
 

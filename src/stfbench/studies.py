@@ -72,7 +72,8 @@ class Study:
     columns: tuple[str, ...]  # class names shown per row (mIoU always averages all 19)
     paper: str | None  # the file under stfbench/tables/paper/ with the published rows, if any
     target: str = "synthetic-stf"
-    ordering: tuple[str, ...] = ()  # row labels in the order the paper's numbers rank them, best first
+    ordering: tuple[str, ...] = ()  # labels in the order the paper's numbers rank them, best first (those of
+    # other studies' rows are passed over: plain_ce has no Dropout row)
     #: the seeds ``stfbench study`` runs when none are given: those of the committed cpu study (five for
     #: Table I; three for the ablation rows and the SynLiDAR-like study, the machine's budget), so that
     #: regenerating a committed table never starts runs it does not have
@@ -149,8 +150,7 @@ STUDIES: Registry[Study] = Registry.of(
               references=(ORACLE,)),
         Study("plain_ce", "Table I rows under the papers' plain cross-entropy", "synthetic-kitti", (
             Row("Source-only", "source_only"), Row("LiDARWeather", "lidarweather"), Row("Ours (lga)", "lga"),
-        ), "Source-only", CLASS_NAMES, None, ordering=("Ours (lga)", "LiDARWeather", "Source-only"),
-              seeds=(0, 1, 2), schedule="plain-ce"),  # ORDERING, of the rows it has
+        ), "Source-only", CLASS_NAMES, None, ordering=ORDERING, seeds=(0, 1, 2), schedule="plain-ce"),
         Study("bridge", "UniMix with one weather family held out of its bridge (not in the paper)",
               "synthetic-kitti", (
             Row("Source-only", "source_only"), Row("UniMix", "unimix"),

@@ -325,8 +325,9 @@ def build(
             notes.append(learned_classes(base))
         headers = tuple(_SHORT[c] for c in study.columns)
         by_label = {r.label: r for r in runs}
-        ranked, unordered = [], []  # the paper's ranking, best first: the rows compared, the rows not
-        for label in study.ordering:
+        own = {row.label for row in study.rows}
+        ranked, unordered = [], []  # the paper's ranking of the study's rows, best first: those compared, those not
+        for label in (label for label in study.ordering if label in own):
             r = by_label.get(label)
             (ranked if r is not None and (not ranked or _paired(by_label[ranked[-1]], r)) else unordered).append(label)
         ordering = [(hi, lo, paired_difference(by_label[hi], by_label[lo], ALL, protocol, reps))
