@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import re
+import shutil
 from pathlib import Path
 
 import pytest
@@ -110,17 +111,21 @@ def test_every_interval_the_readme_quotes_is_in_a_committed_table(regenerated, r
     assert quoted and [q for q in quoted if q not in tables] == []
 
 
-def test_every_interval_the_interim_section_quotes_is_in_the_rerun_records_tables():
+def test_every_interval_the_interim_section_quotes_is_in_the_rerun_records_tables(tmp_path):
     """While the rerun is under way the README reads its records so far (``results/runs-next``, the
-    rescored ``results/robustness-rescored``) in its own section; each interval quoted there, like
-    ``+5.35 [+4.16, +6.54]`` or a ratio's ``+0.059 [+0.029, +0.094]``, must be in their tables."""
+    rescored ``results/robustness-rescored``) in its own section, over seeds 0-2, the seeds every row
+    has (seeds 3 and 4 land as the study goes on, and move a row's Δ when they do); each interval quoted
+    there, like ``+5.35 [+4.16, +6.54]`` or a ratio's ``+0.059 [+0.029, +0.094]``, must be in their tables."""
     readme = (REPO / "README.md").read_text()
     if "### The rerun so far" not in readme:
         pytest.skip("no interim section: the rerun's records have replaced the study's")
     quoted = quoted_intervals(readme[readme.index("### The rerun so far") : readme.index("\nMeasured on this 2-core")])
     from stfbench.tables import robustness
 
-    runs = REPO / "results" / "runs-next"  # the weather table's differences are the compare table's
+    runs, landed = tmp_path / "runs", REPO / "results" / "runs-next"  # weather's differences are compare's
+    for path in landed.rglob("seed[012].json"):
+        (runs / path.relative_to(landed)).parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy(path, runs / path.relative_to(landed))
     tables = render(build("compare", runs, "cpu"), "markdown")
     tables += robustness.markdown(robustness.build(REPO / "results" / "robustness-rescored", "cpu", runs_dir=runs))
     assert quoted and [q for q in quoted if q not in tables] == []
