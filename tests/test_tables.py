@@ -774,3 +774,30 @@ def test_a_shift_names_the_class_that_moved_most_and_whether_false_positives_or_
     assert [c.strip() for c in row.split("|")[1:-1]] == [
         "PolarMix", "car", "22.2 (66.7)", "-44.4", "22.2 (66.7)", "100.0 (100.0)", "4.50 (1.50)"]  # fmt: skip
     assert [x["class"] for x in json.loads(render([table], "json"))["tables"][0]["shifts"]] == ["car", "car"]
+
+
+def test_the_point_drop_block_shows_the_share_each_dropping_rows_records_logged(tmp_path):
+    """Issue #12 item 6: what a drop removed is read from the ``drop_share`` each record logged per step."""
+    from stfbench.records import step_statistics
+
+    shares = {0: [0.0, 0.02, 0.04, 0.0], 1: [0.01, 0.01, 0.03, 0.03]}  # per step, of the scan's points
+    for seed, values in shares.items():
+        write(tmp_path / "runs", record("source_only", seed, [cm(20, 10)] * 4))
+        dropping = record("lidarweather", seed, [cm(20, 10)] * 4)
+        dropping["training"] = {"stats": step_statistics({"drop_share": values})}
+        write(tmp_path / "runs", dropping)
+    (table,) = build("compare", tmp_path / "runs", reps=50)
+    (drop,) = table.point_drops  # source_only drops nothing and logs nothing: not listed
+    assert drop.label == "LiDARWeather" and drop.cells["mean"].seeds == (0, 1)
+    assert drop.cells["mean"].values == pytest.approx((1.5, 2.0)) and drop.cells["p50"].values == pytest.approx((1, 2))
+    assert drop.cells["p90"].values == pytest.approx((3.4, 3.0)) and drop.cells["max"].values == pytest.approx((4, 3))
+    assert drop.cells["none"].values == pytest.approx((50, 0))  # seed 0 dropped nothing at two of four steps
+    block = render([table], "markdown").split("Point drop:")[1]
+    row = next(r for r in block.splitlines() if r.startswith("| LiDARWeather"))
+    assert [c.strip() for c in row.split("|")[1:-1]] == [
+        "LiDARWeather", "1.75 ± 0.35", "1.50 ± 0.71", "3.20 ± 0.28", "3.50 ± 0.71", "25.0 ± 35.4"]  # fmt: skip
+    csv_rows = [r.split(",") for r in render([table], "csv").splitlines() if ",point_drop," in r]
+    assert [r[4] for r in csv_rows] == [f"drop_share:{k}" for k in ("mean", "p50", "p90", "max", "none")]
+    as_json = json.loads(render([table], "json"))["tables"][0]["point_drops"][0]["percent"]
+    assert as_json["max"]["values"] == pytest.approx([4, 3]) and as_json["max"]["seeds"] == [0, 1]
+    assert "Point drop" in render([table], "latex")

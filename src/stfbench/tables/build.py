@@ -21,7 +21,9 @@ paired with the baseline, the class whose target IoU moved most against it (the 
 ``|mean_k IoU_c(k) - IoU_c^baseline(k)|`` over the common seeds), with both rows' precision, recall and
 points labelled that class per point that is it (:func:`stfbench.metrics.precision_recall`), so that an
 IoU lost to false positives is told apart from one lost to misses. It has no interval: read it beside
-that class's cells and their spread.
+that class's cells and their spread. Every table with class columns also adds a *point-drop* block
+(issue #12 item 6): for each row whose method drops points, the share of a training scan's points its
+drop removed, from the ``drop_share`` its records logged at every step (:func:`point_drops`).
 
 Every record of a table must share one schedule and one data fingerprint (the protocol's identical
 schedules); a table over mixed records is refused. A record that cannot be read fails the table, naming
@@ -108,6 +110,19 @@ class Resilience:
 RATES = ("iou", "precision", "recall", "labelled")
 
 
+#: What the point-drop block (:class:`PointDrop`) shows of a row's logged ``drop_share``, per seed: the
+#: mean over its steps, their median, 90th percentile and largest, and the share of steps dropping nothing.
+DROP_SHARES = ("mean", "p50", "p90", "max", "none")
+
+
+@dataclass
+class PointDrop:
+    """One row's drop share (:data:`DROP_SHARES`, in %), each a cell over the row's seeds."""
+
+    label: str
+    cells: dict[str, Cell]
+
+
 @dataclass
 class Shift:
     """Where one row's target IoU moved most against the baseline (module docstring): that class's
@@ -146,6 +161,7 @@ class Table:
     resilience: list[Resilience] = field(default_factory=list)
     drops: list[Line] = field(default_factory=list)  # weather table: each weather's drop from the clear target
     shifts: list[Shift] = field(default_factory=list)  # class tables: where each row's IoU moved most
+    point_drops: list[PointDrop] = field(default_factory=list)  # class tables: what each dropping row removed
 
     @property
     def baseline(self) -> str:
@@ -338,7 +354,7 @@ def build(
         tables.append(Table(study.name, study.title, study.columns, headers, lines, study, study_preset, protocol,
                             paper=paper, missing=missing, notes=notes, ordering=ordering, unordered=unordered,
                             references=references, resilience=_resilience(runs, base, protocol, reps),
-                            shifts=shifts(runs, base, protocol)))  # fmt: skip
+                            shifts=shifts(runs, base, protocol), point_drops=point_drops(runs)))  # fmt: skip
     return tables
 
 
@@ -423,6 +439,22 @@ def shifts(runs: list[Runs], base: Runs | None, protocol: str) -> list[Shift]:
             return {k: Cell(tuple(float(x) for x in v[:, c]), seeds) for k, v in rates.items()}
 
         out.append(Shift(r.label, CLASS_NAMES[c], cells(mine), cells(theirs)))
+    return out
+
+
+def point_drops(runs: list[Runs]) -> list[PointDrop]:
+    """The point-drop block (module docstring): one :class:`PointDrop` per row whose records all logged
+    ``drop_share`` (:func:`stfbench.records.step_statistics`: the share of the scan's points removed, at
+    every step). A row that drops nothing logs none and is not listed; nor is one whose records predate
+    the statistic."""
+    out = []
+    for r in runs:
+        logged = [((r.records[s].get("training") or {}).get("stats") or {}).get("drop_share") for s in r.seeds]
+        if not logged or any(x is None for x in logged):
+            continue
+        per_seed = {k: [100 * float(x[k]) for x in logged] for k in DROP_SHARES if k != "none"}
+        per_seed["none"] = [100 * float(np.mean(np.asarray(x["values"]) == 0)) for x in logged]
+        out.append(PointDrop(r.label, {k: Cell(tuple(per_seed[k]), r.seeds) for k in DROP_SHARES}))
     return out
 
 

@@ -15,7 +15,7 @@ from ..errors import StfbenchError
 from ..formats import write_bytes_atomic
 from ..metrics import ALL
 from ..stats import Cell, Difference
-from .build import _SHORT, Resilience, Shift, Table, paper_notes
+from .build import _SHORT, DROP_SHARES, PointDrop, Resilience, Shift, Table, paper_notes
 
 FORMATS = ("markdown", "latex", "csv", "json")
 
@@ -95,6 +95,10 @@ def markdown(tables: list[Table], reported: bool = True) -> str:
             out.append(f"\n*{shift_note(t)}*\n")
             out.append(tabulate([_shift_row(x) for x in t.shifts], headers=SHIFT_HEAD, tablefmt="github",
                                 disable_numparse=True))  # fmt: skip
+        if t.point_drops:
+            out.append(f"\n*{POINT_DROP_NOTE}*\n")
+            out.append(tabulate([_point_drop_row(x) for x in t.point_drops], headers=POINT_DROP_HEAD,
+                                tablefmt="github", disable_numparse=True))  # fmt: skip
         if t.ordering:
             out.append("\n" + ordering_text(t))
         if t.paper and reported:
@@ -165,6 +169,24 @@ def _shift_row(x: Shift) -> list[str]:
     change = x.row["iou"].mean - x.base["iou"].mean
     return [x.label, x.cls, pair("iou", ".1f"), f"{change:+.1f}", pair("precision", ".1f"), pair("recall", ".1f"),
             pair("labelled", ".2f")]  # fmt: skip
+
+
+POINT_DROP_HEAD = ("method", "dropped per step, mean (%)", "median step (%)", "90th percentile (%)",
+                   "largest step (%)", "steps dropping nothing (%)")  # fmt: skip
+POINT_DROP_NOTE = ("Point drop: the share of a training scan's points each row's drop removed, from the "
+                   "`drop_share` its records logged at every step: per seed the mean over the steps, their "
+                   "median, 90th percentile and largest, and the share of steps that dropped nothing (mean "
+                   "± sd over seeds, the mean to 3 significant digits). Rows whose method drops no points are not "
+                   "listed")  # fmt: skip
+
+
+def _point_drop_row(x: PointDrop) -> list[str]:
+    def share(cell: Cell) -> str:  # the mean to 3 significant digits (at least one decimal), the sd alike
+        m = cell.mean
+        d = 1 if m == 0 else max(1, 2 - math.floor(math.log10(abs(m))))
+        return f"{m:.{d}f}" if math.isnan(cell.sd) else f"{m:.{d}f} ± {cell.sd:.{d}f}"
+
+    return [x.label, *(share(x.cells[k]) for k in DROP_SHARES)]
 
 
 def _defined_mean(cell: Cell) -> float:
@@ -298,6 +320,9 @@ def latex(tables: list[Table]) -> str:
             )
         if t.shifts:
             out.append(_tex_block(shift_note(t), list(SHIFT_HEAD), [_shift_row(x) for x in t.shifts]))
+        if t.point_drops:
+            rows = [_point_drop_row(x) for x in t.point_drops]
+            out.append(_tex_block(POINT_DROP_NOTE, list(POINT_DROP_HEAD), rows))
     return "\n\n".join(out) + "\n"
 
 
@@ -441,6 +466,9 @@ def as_json(tables: list[Table]) -> dict[str, Any]:
                     }
                     for x in t.shifts
                 ],
+                "point_drops": [
+                    {"label": x.label, "percent": {k: cell(v) for k, v in x.cells.items()}} for x in t.point_drops
+                ],
                 "paper_ordering": {
                     "verdict": ordering_verdict(t),
                     "pairs": [{"higher": hi, "lower": lo, "difference": diff(d)} for hi, lo, d in t.ordering],
@@ -522,6 +550,9 @@ def csv_text(tables: list[Table]) -> str:
             for block, rates in (("shift", x.row), ("shift_baseline", x.base)):
                 for k, v in rates.items():
                     w.writerow([t.name, block, x.label, "", f"{x.cls}:{k}", *_cell_csv(v), "", "", "", ""])
+        for x in t.point_drops:  # percent of a training scan's points, per statistic of DROP_SHARES
+            for k, v in x.cells.items():
+                w.writerow([t.name, "point_drop", x.label, "", f"drop_share:{k}", *_cell_csv(v), "", "", "", ""])
         for r in (t.paper or {}).get("rows", []):
             for c, v in [*r["iou"].items(), ("mIoU", r["miou"])]:
                 w.writerow([t.name, "reported_by_paper", r["label"], "", c, v, "", "", "", "", "", "", "", ""])
