@@ -801,3 +801,35 @@ def test_the_point_drop_block_shows_the_share_each_dropping_rows_records_logged(
     as_json = json.loads(render([table], "json"))["tables"][0]["point_drops"][0]["percent"]
     assert as_json["max"]["values"] == pytest.approx([4, 3]) and as_json["max"]["seeds"] == [0, 1]
     assert "Point drop" in render([table], "latex")
+
+
+def test_confusion_shows_where_a_class_points_went_row_by_row(tmp_path, capsys):
+    from stfbench.tables import confusion
+
+    def scan(road_as_terrain: int) -> ConfusionMatrix:  # 100 road points: some read as terrain, 10 as car
+        m = np.zeros((19, 19), np.int64)
+        m[8, 8], m[8, 16], m[8, 0] = 90 - road_as_terrain, road_as_terrain, 10
+        m[16, 16], m[16, 8], m[0, 0] = 50, 25, 40  # terrain read as road: only the labelled view sees it
+        return ConfusionMatrix(19, m)
+
+    runs = tmp_path / "runs"
+    for s in range(2):
+        write(runs, record("source_only", s, [scan(0), scan(0)]))  # snow, rain
+        write(runs, record("lga", s, [scan(30 + 10 * s), scan(0)]))
+    t = confusion.build("compare", runs, "cpu", "road", weather="snow", top=1)
+    assert t.columns == ("road", "terrain", "other classes")  # terrain, 40 % in a row, outranks car's 10 %
+    rows = {label: (cells, n) for label, cells, n in t.rows}
+    lga, points = rows["Ours (lga)"]
+    assert lga["road"].values == pytest.approx((60, 50)) and lga["terrain"].values == pytest.approx((30, 40))
+    assert lga["other classes"].values == pytest.approx((10, 10)) and points.values == (100, 100)
+    assert rows["Source-only"][0]["terrain"].values == (0, 0)
+    labelled = confusion.build("compare", runs, "cpu", "road", weather="snow", by="labelled", top=1)
+    lga = {label: cells for label, cells, _ in labelled.rows}["Ours (lga)"]
+    assert labelled.columns[:2] == ("road", "terrain") and lga["road"].values == pytest.approx((600 / 8.5, 500 / 7.5))
+    row = next(r for r in confusion.markdown(t).splitlines() if r.startswith("| Ours (lga)"))
+    assert [c.strip() for c in row.split("|")[1:-1]] == ["Ours (lga)", "55.0 ± 7.1", "35.0 ± 7.1", "10.0 ± 0.0", "100"]
+    assert json.loads(confusion.as_json(t))["rows"][1]["percent"]["terrain"]["values"] == pytest.approx([30, 40])
+    assert main(["confusion", "compare", "--class", "road", "--weather", "hail", "--runs", str(runs)]) == 2
+    assert "--weather 'hail': expected one of dense_fog" in capsys.readouterr().err
+    assert main(["confusion", "compare", "--class", "road", "--part", "in_domain", "--runs", str(runs)]) == 2
+    assert f"Source-only: its records under {runs} have no in_domain scans\n" in capsys.readouterr().err

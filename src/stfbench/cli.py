@@ -531,6 +531,16 @@ def _table(args: argparse.Namespace) -> int:
     return 0
 
 
+def _confusion(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from .tables import confusion
+
+    t = confusion.build(args.study, Path(args.runs), args.preset, args.cls, args.weather, args.part, args.by, args.top)
+    print(confusion.as_json(t) if args.format == "json" else confusion.markdown(t), end="")
+    return 0
+
+
 def _regress(args: argparse.Namespace) -> int:
     from pathlib import Path
 
@@ -803,6 +813,21 @@ def build_parser() -> argparse.ArgumentParser:
                        "for NAME, between its two marker lines (see stfbench.tables.readme)")  # fmt: skip
     table.add_argument("--skip-unreadable", action="store_true", help=skip_help)
     table.set_defaults(func=_table)
+
+    conf = commands.add_parser("confusion", help="where one class's points went, row by row of a study (runs nothing)")
+    conf.add_argument("study", help="the study whose rows are shown: compare, plain_ce, wk, components, synlidar, "
+                      "bridge")  # fmt: skip
+    conf.add_argument("--class", dest="cls", required=True, metavar="CLASS", help="a class name (road, terrain...)")
+    conf.add_argument("--weather", default="all", help="the target scans of one weather (default all)")
+    conf.add_argument("--part", default="target", help="target (default), in_domain or clear_target")
+    conf.add_argument("--by", default="truth", choices=("truth", "labelled"),
+                      help="truth: the labels its true points got (recall first); labelled: what the points "
+                      "labelled it truly are (precision first)")  # fmt: skip
+    conf.add_argument("--top", type=int, default=3, help="other classes shown by name (default 3; the rest summed)")
+    conf.add_argument("--runs", type=FOLDER, default="results/runs", help="records folder (default results/runs)")
+    conf.add_argument("--preset", type=PRESET, default="cpu", help="whose records (default cpu)")
+    conf.add_argument("--format", default="markdown", choices=("markdown", "json"), help="default markdown")
+    conf.set_defaults(func=_confusion)
 
     qual = commands.add_parser("qualitative", help="Figure 5: one street in each weather; truth, source-only, lga")
     qual.add_argument("--out", default="results/figures/qualitative.png", help="PNG file")
