@@ -833,3 +833,27 @@ def test_confusion_shows_where_a_class_points_went_row_by_row(tmp_path, capsys):
     assert "--weather 'hail': expected one of dense_fog" in capsys.readouterr().err
     assert main(["confusion", "compare", "--class", "road", "--part", "in_domain", "--runs", str(runs)]) == 2
     assert f"Source-only: its records under {runs} have no in_domain scans\n" in capsys.readouterr().err
+
+
+def test_the_loss_terms_block_gives_each_terms_share_of_the_summed_loss(tmp_path):
+    """A regulariser that is a fraction of a percent of the loss is shown as such, from the curves."""
+    curves = {0: [(3.0, 1.0), (1.0, 1.0)], 1: [(2.0, 0.0), (1.0, 1.0)]}  # per chunk: (ce, ui)
+    for seed, chunks in curves.items():
+        write(tmp_path / "runs", record("source_only", seed, [cm(20, 10)] * 4))
+        rec = record("dguil", seed, [cm(20, 10)] * 4)
+        rec["training"] = {"curve": [{"iteration": 20 * (k + 1), "ce": ce, "ui": ui, "loss": ce + ui}
+                                     for k, (ce, ui) in enumerate(chunks)]}  # fmt: skip
+        write(tmp_path / "runs", rec)
+    (table,) = build("compare", tmp_path / "runs", reps=50)
+    terms = {x.term: x for x in table.loss_terms}  # source_only minimises one loss: not listed
+    assert set(terms) == {"ce", "ui"} and {x.label for x in table.loss_terms} == {"DGUIL"}
+    assert terms["ui"].run.values == pytest.approx((100 * 1 / 3, 100 * 0.5 / 2)) and terms["ui"].run.seeds == (0, 1)
+    assert terms["ui"].largest.values == pytest.approx((50, 50))  # each seed's second chunk
+    assert terms["ce"].largest.values == pytest.approx((75, 100))
+    block = render([table], "markdown").split("Loss terms:")[1]
+    row = next(r for r in block.splitlines() if r.startswith("| DGUIL") and "| ui " in r)
+    assert [c.strip() for c in row.split("|")[1:-1]] == ["DGUIL", "ui", "29.2 ± 5.9", "50.0 ± 0.0"]
+    as_json = json.loads(render([table], "json"))["tables"][0]["loss_terms"]
+    assert [x["term"] for x in as_json] == ["ce", "ui"]
+    assert as_json[1]["largest_chunk"]["values"] == pytest.approx([50, 50])
+    assert sum(",loss_term," in r for r in render([table], "csv").splitlines()) == 4

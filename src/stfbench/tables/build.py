@@ -23,7 +23,10 @@ points labelled that class per point that is it (:func:`stfbench.metrics.precisi
 IoU lost to false positives is told apart from one lost to misses. It has no interval: read it beside
 that class's cells and their spread. Every table with class columns also adds a *point-drop* block
 (issue #12 item 6): for each row whose method drops points, the share of a training scan's points its
-drop removed, from the ``drop_share`` its records logged at every step (:func:`point_drops`).
+drop removed, from the ``drop_share`` its records logged at every step (:func:`point_drops`), and a
+*loss-terms* block: for each row whose method minimises more than one named loss, each term's share of
+the summed loss, from its records' learning curves (:func:`loss_terms`): a regulariser that is a
+fraction of a percent of the loss tells why a row sits on its baseline.
 
 Every record of a table must share one schedule and one data fingerprint (the protocol's identical
 schedules); a table over mixed records is refused. A record that cannot be read fails the table, naming
@@ -124,6 +127,18 @@ class PointDrop:
 
 
 @dataclass
+class LossTerm:
+    """One named loss of a row (``training.curve``'s keys): its share of the summed loss in %, over the
+    whole run (``run``: the term's mean over the curve's chunks over the loss's) and in the chunk where it
+    was largest (``largest``), each a cell over the row's seeds."""
+
+    label: str
+    term: str
+    run: Cell
+    largest: Cell
+
+
+@dataclass
 class Shift:
     """Where one row's target IoU moved most against the baseline (module docstring): that class's
     :data:`RATES` for the row and for the baseline, over the seeds both have."""
@@ -162,6 +177,7 @@ class Table:
     drops: list[Line] = field(default_factory=list)  # weather table: each weather's drop from the clear target
     shifts: list[Shift] = field(default_factory=list)  # class tables: where each row's IoU moved most
     point_drops: list[PointDrop] = field(default_factory=list)  # class tables: what each dropping row removed
+    loss_terms: list[LossTerm] = field(default_factory=list)  # class tables: each term's share of the loss
 
     @property
     def baseline(self) -> str:
@@ -354,7 +370,8 @@ def build(
         tables.append(Table(study.name, study.title, study.columns, headers, lines, study, study_preset, protocol,
                             paper=paper, missing=missing, notes=notes, ordering=ordering, unordered=unordered,
                             references=references, resilience=_resilience(runs, base, protocol, reps),
-                            shifts=shifts(runs, base, protocol), point_drops=point_drops(runs)))  # fmt: skip
+                            shifts=shifts(runs, base, protocol), point_drops=point_drops(runs),
+                            loss_terms=loss_terms(runs)))  # fmt: skip
     return tables
 
 
@@ -455,6 +472,26 @@ def point_drops(runs: list[Runs]) -> list[PointDrop]:
         per_seed = {k: [100 * float(x[k]) for x in logged] for k in DROP_SHARES if k != "none"}
         per_seed["none"] = [100 * float(np.mean(np.asarray(x["values"]) == 0)) for x in logged]
         out.append(PointDrop(r.label, {k: Cell(tuple(per_seed[k]), r.seeds) for k in DROP_SHARES}))
+    return out
+
+
+def loss_terms(runs: list[Runs]) -> list[LossTerm]:
+    """The loss-terms block (module docstring): one :class:`LossTerm` per term of each row whose records'
+    curves (``training.curve``: per chunk of steps, each named loss's mean and their sum ``loss``, which
+    the engine minimises) have two or more terms, the same in every seed; none for a row of one loss."""
+    out = []
+    for r in runs:
+        curves = [(r.records[s].get("training") or {}).get("curve") or [] for s in r.seeds]
+        terms = [tuple(k for k in curve[0] if k not in ("iteration", "loss")) if curve else () for curve in curves]
+        if len(terms[0]) < 2 or any(t != terms[0] for t in terms):
+            continue
+        for term in terms[0]:
+            run, largest = [], []
+            for curve in curves:
+                part, total = (np.array([chunk[k] for chunk in curve], np.float64) for k in (term, "loss"))
+                run.append(100 * float(part.mean() / total.mean()))
+                largest.append(100 * float(np.max(part / total)))
+            out.append(LossTerm(r.label, term, Cell(tuple(run), r.seeds), Cell(tuple(largest), r.seeds)))
     return out
 
 

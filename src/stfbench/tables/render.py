@@ -15,7 +15,7 @@ from ..errors import StfbenchError
 from ..formats import write_bytes_atomic
 from ..metrics import ALL
 from ..stats import Cell, Difference
-from .build import _SHORT, DROP_SHARES, PointDrop, Resilience, Shift, Table, paper_notes
+from .build import _SHORT, DROP_SHARES, LossTerm, PointDrop, Resilience, Shift, Table, paper_notes
 
 FORMATS = ("markdown", "latex", "csv", "json")
 
@@ -99,6 +99,10 @@ def markdown(tables: list[Table], reported: bool = True) -> str:
             out.append(f"\n*{POINT_DROP_NOTE}*\n")
             out.append(tabulate([_point_drop_row(x) for x in t.point_drops], headers=POINT_DROP_HEAD,
                                 tablefmt="github", disable_numparse=True))  # fmt: skip
+        if t.loss_terms:
+            out.append(f"\n*{LOSS_TERMS_NOTE}*\n")
+            out.append(tabulate([_loss_term_row(x) for x in t.loss_terms], headers=LOSS_TERMS_HEAD,
+                                tablefmt="github", disable_numparse=True))  # fmt: skip
         if t.ordering:
             out.append("\n" + ordering_text(t))
         if t.paper and reported:
@@ -180,13 +184,26 @@ POINT_DROP_NOTE = ("Point drop: the share of a training scan's points each row's
                    "listed")  # fmt: skip
 
 
-def _point_drop_row(x: PointDrop) -> list[str]:
-    def share(cell: Cell) -> str:  # the mean to 3 significant digits (at least one decimal), the sd alike
-        m = cell.mean
-        d = 1 if m == 0 else max(1, 2 - math.floor(math.log10(abs(m))))
-        return f"{m:.{d}f}" if math.isnan(cell.sd) else f"{m:.{d}f} ± {cell.sd:.{d}f}"
+def _share(cell: Cell) -> str:
+    """A share in %: the mean to 3 significant digits (at least one decimal), the sd to as many decimals."""
+    m = cell.mean
+    d = 1 if m == 0 else max(1, 2 - math.floor(math.log10(abs(m))))
+    return f"{m:.{d}f}" if math.isnan(cell.sd) else f"{m:.{d}f} ± {cell.sd:.{d}f}"
 
-    return [x.label, *(share(x.cells[k]) for k in DROP_SHARES)]
+
+def _point_drop_row(x: PointDrop) -> list[str]:
+    return [x.label, *(_share(x.cells[k]) for k in DROP_SHARES)]
+
+
+LOSS_TERMS_HEAD = ("method", "term", "share of the loss over the run (%)", "in its largest chunk (%)")
+LOSS_TERMS_NOTE = ("Loss terms: for each row that minimises more than one named loss, each term's share of the "
+                   "summed loss, from the learning curves of its records (per chunk of steps, each term's mean): "
+                   "over the whole run and in the chunk where the term's share was largest (mean ± sd over "
+                   "seeds). A row of one loss is not listed")  # fmt: skip
+
+
+def _loss_term_row(x: LossTerm) -> list[str]:
+    return [x.label, x.term, _share(x.run), _share(x.largest)]
 
 
 def _defined_mean(cell: Cell) -> float:
@@ -323,6 +340,9 @@ def latex(tables: list[Table]) -> str:
         if t.point_drops:
             rows = [_point_drop_row(x) for x in t.point_drops]
             out.append(_tex_block(POINT_DROP_NOTE, list(POINT_DROP_HEAD), rows))
+        if t.loss_terms:
+            rows = [_loss_term_row(x) for x in t.loss_terms]
+            out.append(_tex_block(LOSS_TERMS_NOTE, list(LOSS_TERMS_HEAD), rows))
     return "\n\n".join(out) + "\n"
 
 
@@ -469,6 +489,10 @@ def as_json(tables: list[Table]) -> dict[str, Any]:
                 "point_drops": [
                     {"label": x.label, "percent": {k: cell(v) for k, v in x.cells.items()}} for x in t.point_drops
                 ],
+                "loss_terms": [
+                    {"label": x.label, "term": x.term, "percent_of_loss": cell(x.run), "largest_chunk": cell(x.largest)}
+                    for x in t.loss_terms
+                ],
                 "paper_ordering": {
                     "verdict": ordering_verdict(t),
                     "pairs": [{"higher": hi, "lower": lo, "difference": diff(d)} for hi, lo, d in t.ordering],
@@ -553,6 +577,9 @@ def csv_text(tables: list[Table]) -> str:
         for x in t.point_drops:  # percent of a training scan's points, per statistic of DROP_SHARES
             for k, v in x.cells.items():
                 w.writerow([t.name, "point_drop", x.label, "", f"drop_share:{k}", *_cell_csv(v), "", "", "", ""])
+        for x in t.loss_terms:  # percent of the summed loss
+            for k, v in (("run", x.run), ("largest_chunk", x.largest)):
+                w.writerow([t.name, "loss_term", x.label, "", f"{x.term}:{k}", *_cell_csv(v), "", "", "", ""])
         for r in (t.paper or {}).get("rows", []):
             for c, v in [*r["iou"].items(), ("mIoU", r["miou"])]:
                 w.writerow([t.name, "reported_by_paper", r["label"], "", c, v, "", "", "", "", "", "", "", ""])
