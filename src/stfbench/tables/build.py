@@ -467,7 +467,7 @@ def point_drops(runs: list[Runs]) -> list[PointDrop]:
     out = []
     for r in runs:
         logged = [((r.records[s].get("training") or {}).get("stats") or {}).get("drop_share") for s in r.seeds]
-        if not logged or any(x is None for x in logged):
+        if any(x is None for x in logged):
             continue
         per_seed = {k: [100 * float(x[k]) for x in logged] for k in DROP_SHARES if k != "none"}
         per_seed["none"] = [100 * float(np.mean(np.asarray(x["values"]) == 0)) for x in logged]

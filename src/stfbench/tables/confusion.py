@@ -27,6 +27,7 @@ from ..stats import PARTS, Cell
 from ..studies import STUDIES
 from ..taxonomy import CLASS_NAMES, WEATHERS
 from .build import load_runs
+from .render import _defined_mean
 
 REST = "other classes"
 BY = ("truth", "labelled")
@@ -67,11 +68,11 @@ def build(
         if not r.has(weather, part):
             scans = f"{part} scans" + (f" of weather {weather}" if weather != ALL else "")
             raise StfbenchError(f"{r.label}: its records under {runs_dir} have no {scans}")
-        lines = [r.matrices(s, weather, part).sum(0).astype(np.float64) for s in r.seeds]
-        lines = np.stack([m[c] if by == "truth" else m[:, c] for m in lines])  # (seeds, classes)
-        points.append(Cell(tuple(float(n) for n in lines.sum(1)), r.seeds))
+        matrices = [r.matrices(s, weather, part).sum(0).astype(np.float64) for s in r.seeds]
+        counts = np.stack([m[c] if by == "truth" else m[:, c] for m in matrices])  # (seeds, classes)
+        points.append(Cell(tuple(float(n) for n in counts.sum(1)), r.seeds))
         with np.errstate(invalid="ignore", divide="ignore"):
-            shares.append(100 * lines / lines.sum(1, keepdims=True))  # NaN where the seed has no such point
+            shares.append(100 * counts / counts.sum(1, keepdims=True))  # NaN where the seed has no such point
     means = [x[~np.isnan(x[:, c])].mean(0) for x in shares if not np.isnan(x[:, c]).all()]
     largest = np.max(means, 0) if means else np.zeros(len(CLASS_NAMES))
     others = [int(k) for k in np.argsort(-largest, kind="stable") if k != c][:top]
@@ -87,7 +88,7 @@ def _share(cell: Cell) -> str:
     values = [v for v in cell.values if not math.isnan(v)]
     if not values:
         return "-"
-    mean = sum(values) / len(values)
+    mean = _defined_mean(cell)
     if len(values) == 1:
         return f"{mean:.1f}"
     return f"{mean:.1f} ± {float(np.std(values, ddof=1)):.1f}"

@@ -87,22 +87,9 @@ def markdown(tables: list[Table], reported: bool = True) -> str:
             drops = [[ln.label, *[_pm(ln.cells[c]) + _interval(ln.marks.get(c)) for c in t.columns]] for ln in t.drops]
             out.append(f"\n*{DROP_NOTE}*\n")
             out.append(tabulate(drops, headers=head[: len(drops[0])], tablefmt="github", disable_numparse=True))
-        if t.resilience:
-            out.append(f"\n*{resilience_note(t)}*\n")
-            out.append(tabulate([_resilience_row(r) for r in t.resilience], headers=RESILIENCE_HEAD,
-                                tablefmt="github", disable_numparse=True))  # fmt: skip
-        if t.shifts:
-            out.append(f"\n*{shift_note(t)}*\n")
-            out.append(tabulate([_shift_row(x) for x in t.shifts], headers=SHIFT_HEAD, tablefmt="github",
-                                disable_numparse=True))  # fmt: skip
-        if t.point_drops:
-            out.append(f"\n*{POINT_DROP_NOTE}*\n")
-            out.append(tabulate([_point_drop_row(x) for x in t.point_drops], headers=POINT_DROP_HEAD,
-                                tablefmt="github", disable_numparse=True))  # fmt: skip
-        if t.loss_terms:
-            out.append(f"\n*{LOSS_TERMS_NOTE}*\n")
-            out.append(tabulate([_loss_term_row(x) for x in t.loss_terms], headers=LOSS_TERMS_HEAD,
-                                tablefmt="github", disable_numparse=True))  # fmt: skip
+        for note, side_head, side_rows in _side_blocks(t):
+            out.append(f"\n*{note}*\n")
+            out.append(tabulate(side_rows, headers=side_head, tablefmt="github", disable_numparse=True))
         if t.ordering:
             out.append("\n" + ordering_text(t))
         if t.paper and reported:
@@ -204,6 +191,18 @@ LOSS_TERMS_NOTE = ("Loss terms: for each row that minimises more than one named 
 
 def _loss_term_row(x: LossTerm) -> list[str]:
     return [x.label, x.term, _share(x.run), _share(x.largest)]
+
+
+def _side_blocks(t: Table) -> list[tuple[str, tuple[str, ...], list[list[str]]]]:
+    """The blocks printed under a class table, as (note, head, rows), in order; one that is empty is left out.
+    The weather-drop block is not among them: its head is the table's own."""
+    blocks = [
+        (resilience_note(t), RESILIENCE_HEAD, [_resilience_row(r) for r in t.resilience]),
+        (shift_note(t), SHIFT_HEAD, [_shift_row(x) for x in t.shifts]),
+        (POINT_DROP_NOTE, POINT_DROP_HEAD, [_point_drop_row(x) for x in t.point_drops]),
+        (LOSS_TERMS_NOTE, LOSS_TERMS_HEAD, [_loss_term_row(x) for x in t.loss_terms]),
+    ]
+    return [block for block in blocks if block[2]]
 
 
 def _defined_mean(cell: Cell) -> float:
@@ -331,18 +330,7 @@ def latex(tables: list[Table]) -> str:
         if t.drops:
             rows = [[ln.label, *[_pm(ln.cells[c]) + _interval(ln.marks.get(c)) for c in t.columns]] for ln in t.drops]
             out.append(_tex_block(DROP_NOTE, ["Method", *t.headers], rows))
-        if t.resilience:
-            out.append(
-                _tex_block(resilience_note(t), list(RESILIENCE_HEAD), [_resilience_row(r) for r in t.resilience])
-            )
-        if t.shifts:
-            out.append(_tex_block(shift_note(t), list(SHIFT_HEAD), [_shift_row(x) for x in t.shifts]))
-        if t.point_drops:
-            rows = [_point_drop_row(x) for x in t.point_drops]
-            out.append(_tex_block(POINT_DROP_NOTE, list(POINT_DROP_HEAD), rows))
-        if t.loss_terms:
-            rows = [_loss_term_row(x) for x in t.loss_terms]
-            out.append(_tex_block(LOSS_TERMS_NOTE, list(LOSS_TERMS_HEAD), rows))
+        out += [_tex_block(note, list(side_head), side_rows) for note, side_head, side_rows in _side_blocks(t)]
     return "\n\n".join(out) + "\n"
 
 
