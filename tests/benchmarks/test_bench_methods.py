@@ -2,7 +2,7 @@
 the deployed model's inference time, which must not depend on the method.
 
 The step is measured on two backbones: the study's ``rangeunet`` (64 x 512, with the ``cpu`` preset's
-recipe: 16 base channels, weighted cross-entropy + Lovász, bf16), and
+recipe: 16 base channels, weighted cross-entropy + Lovász, float32 as it trains), and
 the papers' MinkUNet (0.05 m voxels, half width, on 20k-point subsamples of the same scans, as in the
 backbone benchmark: a full-scan MinkUNet step takes 20-40 s on one core and varied by a third between
 rounds), where lga's adapter was claimed to be light. Epsilon is set to 0 for both DQN methods, so
