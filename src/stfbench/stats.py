@@ -45,6 +45,7 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from .errors import StfbenchError
 from .metrics import ALL, class_iou, dense, iou_counts, mean_iou, mean_iou_of_counts
@@ -291,7 +292,12 @@ def bootstrap_many(
     seeds: Sequence[int],
 ) -> list[Difference]:
     """:func:`bootstrap_counts` of several ``(statistic, scale, lower_is_better)`` over the same draws
-    (the resampled mIoUs are computed once): each result is the one its own call would give."""
+    (the resampled mIoUs are computed once): each result is the one its own call would give.
+
+    The draws' products are small (a few hundred rows by 3C columns), so BLAS runs them on one thread:
+    with the cores busy (a study, or test workers, beside it), numpy's default of a thread per core made
+    each product 10x slower here, and the cpu study's robustness table took 111 s instead of 18 s. The
+    sums are of integers in float64: exact on any number of threads."""
     if any(g[0].shape[1] == 0 for g in groups):  # no scan of this weather
         return [Difference(math.nan, math.nan, math.nan, math.nan, tuple(seeds)) for _ in statistics]
     whole = [[mean_iou_of_counts(a.sum(1), protocol, subset) for a in g] for g in groups]
@@ -301,24 +307,25 @@ def bootstrap_many(
     classes = groups[0][0].shape[-1]
     flat = [[np.asarray(a).reshape(-1, 3 * classes).astype(np.float64) for a in g] for g in groups]  # (S*N, 3C)
     draws: list[list[np.ndarray]] = [[] for _ in statistics]
-    for start in range(0, reps, 100):  # 100 draws at a time
-        r = min(100, reps - start)
-        picked = rng.integers(0, s, (r, s))  # seeds, with replacement
-        mious = []
-        for g, stacks in zip(flat, groups, strict=True):
-            n = stacks[0].shape[1]
-            scans = rng.integers(0, n, (r, s, n))  # each drawn seed's scans, with replacement
-            offset = (np.arange(r * s) * n).reshape(r, s, 1)
-            weights = np.bincount((scans + offset).ravel(), minlength=r * s * n).reshape(r, s, n).astype(np.float64)
-            # draw (r, j) counts scan i of seed picked[r, j] weights[r, j, i] times: one matrix product of the
-            # (r * S, S * N) counts with the scans' (S * N, 3C) IoU counts, exact (integers in float64)
-            counts = np.zeros((r, s, s, n))
-            counts[np.arange(r)[:, None], np.arange(s)[None, :], picked] = weights
-            sums = [(counts.reshape(r * s, s * n) @ a).reshape(r, s, 3, classes) for a in g]
-            mious.append([mean_iou_of_counts(m, protocol, subset) for m in sums])
-        with np.errstate(invalid="ignore", divide="ignore"):
-            for out, (statistic, _, _) in zip(draws, statistics, strict=True):
-                out.append(statistic(mious).mean(1))
+    with threadpool_limits(limits=1, user_api="blas"):
+        for start in range(0, reps, 100):  # 100 draws at a time
+            r = min(100, reps - start)
+            picked = rng.integers(0, s, (r, s))  # seeds, with replacement
+            mious = []
+            for g, stacks in zip(flat, groups, strict=True):
+                n = stacks[0].shape[1]
+                scans = rng.integers(0, n, (r, s, n))  # each drawn seed's scans, with replacement
+                offset = (np.arange(r * s) * n).reshape(r, s, 1)
+                weights = np.bincount((scans + offset).ravel(), minlength=r * s * n).reshape(r, s, n).astype(np.float64)
+                # draw (r, j) counts scan i of seed picked[r, j] weights[r, j, i] times: one matrix product of the
+                # (r * S, S * N) counts with the scans' (S * N, 3C) IoU counts, exact (integers in float64)
+                counts = np.zeros((r, s, s, n))
+                counts[np.arange(r)[:, None], np.arange(s)[None, :], picked] = weights
+                sums = [(counts.reshape(r * s, s * n) @ a).reshape(r, s, 3, classes) for a in g]
+                mious.append([mean_iou_of_counts(m, protocol, subset) for m in sums])
+            with np.errstate(invalid="ignore", divide="ignore"):
+                for out, (statistic, _, _) in zip(draws, statistics, strict=True):
+                    out.append(statistic(mious).mean(1))
     results = []
     for point, out, (_, scale, lower_is_better) in zip(points, draws, statistics, strict=True):
         values = np.concatenate(out)
