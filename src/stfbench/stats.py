@@ -296,8 +296,8 @@ def bootstrap_many(
 
     The draws' products are small (a few hundred rows by 3C columns), so BLAS runs them on one thread:
     with the cores busy (a study, or test workers, beside it), numpy's default of a thread per core made
-    each product 10x slower here, and the cpu study's robustness table took 111 s instead of 18 s. The
-    sums are of integers in float64: exact on any number of threads."""
+    each product 10-25x slower here (8-18 ms against 0.72 ms), and the cpu study's robustness table took
+    111 s instead of 16 s. The sums are of integers in float64: exact on any number of threads."""
     if any(g[0].shape[1] == 0 for g in groups):  # no scan of this weather
         return [Difference(math.nan, math.nan, math.nan, math.nan, tuple(seeds)) for _ in statistics]
     whole = [[mean_iou_of_counts(a.sum(1), protocol, subset) for a in g] for g in groups]
