@@ -72,11 +72,24 @@ def parse_spec(text: str, role: str) -> DataSpec:
     return DataSpec(kind, root)
 
 
+_GENERATOR_DIGESTS: dict[str, str] = {}  # the package's sources -> their generator digest, in this process
+
+
 def _generator_digest() -> str:
     """A digest of the code that writes synthetic trees and of all it imports (a change to it means new
-    data): the synthetic worlds, the dataset writers and the label maps."""
-    synth = sorted(f"stfbench.synth.{p.stem}" for p in (PACKAGE / "synth").glob("*.py"))
-    return code_digest([*synth, "stfbench.datasets", "stfbench.formats", "stfbench.taxonomy"])
+    data): the synthetic worlds, the dataset writers and the label maps.
+
+    Finding what they import parses each module they reach, about 0.4 s, and a run asks three times (one
+    per dataset it opens); the answer is kept for the process, keyed by the bytes of every source file of
+    the package (read in milliseconds), so an edit anywhere is still seen."""
+    sources = hashlib.sha256(str(PACKAGE).encode())
+    for path in sorted(PACKAGE.rglob("*.py")):
+        sources.update(f"{path.relative_to(PACKAGE).as_posix()}\0".encode() + path.read_bytes())
+    key = sources.hexdigest()
+    if key not in _GENERATOR_DIGESTS:
+        synth = sorted(f"stfbench.synth.{p.stem}" for p in (PACKAGE / "synth").glob("*.py"))
+        _GENERATOR_DIGESTS[key] = code_digest([*synth, "stfbench.datasets", "stfbench.formats", "stfbench.taxonomy"])
+    return _GENERATOR_DIGESTS[key]
 
 
 def synthetic_tree(dataset: type[LidarDataset], counts: Mapping[str, int], progress=None) -> tuple[Path, str]:
