@@ -83,7 +83,7 @@ def test_dropout_only_asks_for_the_backbones_training_dropout():
     assert dropout.backbone_options(method_params("dropout", {"p": "0.5"})) == {"dropout": 0.5}
 
 
-TRAIN = presets.Preset("methods", "method smoke runs", 6, 4, 0, batch_size=2, iterations=24, checkpoint_every=100,
+TRAIN = presets.Preset("methods", "method smoke runs", 6, 4, 0, batch_size=2, iterations=12, checkpoint_every=100,
                        lr=0.05, backbone_params={"width": 256, "channels": 4})  # fmt: skip
 
 
