@@ -1058,7 +1058,9 @@ def test_bfloat16_autocast_reruns_bit_identically(tmp_path, monkeypatch):
 
 
 def test_a_resume_in_the_middle_of_a_curve_chunk_gives_the_same_curve(tmp_path, monkeypatch):
-    long = replace(TINY, name="tiny-long", iterations=100, checkpoint_every=1000)  # curve chunks of 2 steps
+    # curve chunks of 2 steps (100 steps), on the smallest net: 200 steps in all
+    long = replace(TINY, name="tiny-long", iterations=100, checkpoint_every=1000, batch_size=1,
+                   backbone_params={"width": 64, "channels": 2})  # fmt: skip
     monkeypatch.setitem(presets.PRESETS, "tiny-long", long)
     _, whole = only(run(request(tmp_path / "a", preset="tiny-long")))
 

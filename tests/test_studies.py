@@ -10,8 +10,8 @@ from stfbench.engine import presets
 from stfbench.engine.run import run
 from stfbench.studies import STUDIES, requests
 
-SMOKE = presets.Preset("smoke", "every study row, two steps", 4, 2, 1, batch_size=2, iterations=2,
-                       checkpoint_every=2, backbone_params={"width": 256, "channels": 4})  # fmt: skip
+SMOKE = presets.Preset("smoke", "every study row, two steps", 4, 1, 1, batch_size=2, iterations=2,
+                       checkpoint_every=2, backbone_params={"width": 64, "channels": 2})  # fmt: skip
 
 
 @pytest.fixture(scope="module")
