@@ -79,9 +79,11 @@ def _generator_digest() -> str:
     """A digest of the code that writes synthetic trees and of all it imports (a change to it means new
     data): the synthetic worlds, the dataset writers and the label maps.
 
-    Finding what they import parses each module they reach, about 0.4 s, and a run asks three times (one
-    per dataset it opens); the answer is kept for the process, keyed by the bytes of every source file of
-    the package (read in milliseconds), so an edit anywhere is still seen."""
+    Finding what they import parses each module they reach (0.15 s here), and a run asks three times
+    (one per dataset it opens); the answer is kept for the process, keyed by the bytes of every source
+    file of the package (4 ms to read and hash), so an edit anywhere is still seen. The memo is here,
+    not in :func:`code_digest`, because ``engine/digests.py`` is part of the corruption code's digest:
+    editing it would make every robustness record stale."""
     sources = hashlib.sha256(str(PACKAGE).encode())
     for path in sorted(PACKAGE.rglob("*.py")):
         sources.update(f"{path.relative_to(PACKAGE).as_posix()}\0".encode() + path.read_bytes())

@@ -135,7 +135,7 @@ PRESETS: Registry[Preset] = Registry.of(
             batch_size=2,
             iterations=20,
             checkpoint_every=10,
-            backbone_params={"width": 256, "channels": 4},  # the unit tests' net: 2.6x less time than 512 x 8
+            backbone_params={"width": 256, "channels": 4},  # the unit tests' net: trains 2.6x faster than 512 x 8
         ),
         Preset(
             "quick",
