@@ -119,7 +119,8 @@ def test_every_interval_the_interim_section_quotes_is_in_the_rerun_records_table
     readme = (REPO / "README.md").read_text()
     if "### The rerun so far" not in readme:
         pytest.skip("no interim section: the rerun's records have replaced the study's")
-    quoted = quoted_intervals(readme[readme.index("### The rerun so far") : readme.index("\nMeasured on this 2-core")])
+    start = readme.index("### The rerun so far")
+    quoted = quoted_intervals(readme[start : readme.index("\nThe old protocol's study", start)])
     from stfbench.tables import robustness
 
     runs, landed = tmp_path / "runs", REPO / "results" / "runs-next"  # weather's differences are compare's

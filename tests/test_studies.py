@@ -4,11 +4,17 @@ refuses) would otherwise be found hours into the committed study, when its turn 
 
 from __future__ import annotations
 
+import json
+import shutil
+from dataclasses import replace
+
 import pytest
 
+from stfbench.cli import main
 from stfbench.engine import presets
 from stfbench.engine.run import run
 from stfbench.studies import STUDIES, requests
+from stfbench.synth.worlds import write_semantickitti, write_semanticstf
 
 SMOKE = presets.Preset("smoke", "every study row, two steps", 4, 1, 1, batch_size=2, iterations=2,
                        checkpoint_every=2, backbone_params={"width": 64, "channels": 2})  # fmt: skip
@@ -37,3 +43,56 @@ def test_every_row_of_every_study_trains_from_its_own_source(trained, name):
     assert {source for source, _ in mine} == {r.source or study.source for r in (*study.rows, *study.references)}
     failed = {key: str(err) for key, err in mine.items() if err is not None}
     assert not failed
+
+
+def test_a_real_dataset_stands_in_for_its_synthetic_twin_wherever_a_study_reads_it():
+    compare = STUDIES["compare"].on(["semantickitti", "semanticstf"])
+    assert (compare.source, compare.target) == ("semantickitti", "semanticstf")
+    assert compare.title == "SemanticKITTI -> SemanticSTF (Table I layout)"
+    assert [r.source for r in compare.references] == ["semanticstf"]  # the Oracle: SemanticSTF's train split
+    target_only = STUDIES["synlidar"].on(["semanticstf"])  # a study reads no dataset it is not given
+    assert (target_only.source, target_only.target) == ("synthetic-synlidar", "semanticstf")
+    assert target_only.title == "Synthetic SynLiDAR-like -> SemanticSTF (Table IV layout)"
+    assert STUDIES["compare"].on([]) == STUDIES["compare"]
+    (request, oracle) = requests(STUDIES["compare"], "cpu", [0], {"semantickitti": "/k", "semanticstf": "/s"})
+    assert (request.source, request.target) == ("semantickitti:/k", "semanticstf:/s")
+    assert (oracle.source, oracle.target, [m for m, _ in oracle.variants]) == ("semanticstf:/s", "semanticstf:/s",
+                                                                                 ["source_only"])  # fmt: skip
+
+
+def test_a_study_on_real_datasets_writes_their_records_and_tables_apart(tmp_path, monkeypatch, capsys):
+    monkeypatch.setenv("STFBENCH_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setitem(presets.PRESETS, "smoke", replace(SMOKE, iterations=8))  # models that score above 0
+    monkeypatch.chdir(tmp_path)
+    kitti = write_semantickitti(tmp_path / "kitti", 5, 0, splits={"train": 4, "val": 1})
+    stf = write_semanticstf(tmp_path / "stf", 5, 0, splits={"train": 4, "val": 1, "test": 0})
+    data = ["--data", f"semantickitti:{kitti}", "--data", f"semanticstf:{stf}"]
+    study = ["study", "compare", "--preset", "smoke", "--seeds", "0", "--jobs", "1", "--runs", "runs", "--no-figures"]
+    assert main([*study, *data]) == 0
+    out = capsys.readouterr().out
+    assert "study compare: SemanticKITTI -> SemanticSTF (Table I layout)" in out
+    assert "Measured here: semantickitti -> semanticstf" in out
+    assert sorted(p.name for p in (tmp_path / "runs").iterdir()) == [
+        "semantickitti-to-semanticstf", "semanticstf-to-semanticstf"]  # the Oracle's  # fmt: skip
+    record = json.loads(next((tmp_path / "runs/semantickitti-to-semanticstf/smoke/lga").glob("seed0.json")).read_text())
+    assert (record["config"]["source"], record["config"]["target"]) == ("semantickitti", "semanticstf")
+    assert record["clear_target"] is None  # a real target has no clear twin
+    assert not list((tmp_path / "cache").glob("semantic*"))  # no synthetic twin was generated
+    assert (tmp_path / "results/tables/smoke-semantickitti-semanticstf/compare.md").is_file()
+    assert not (tmp_path / "results/tables/smoke").exists()  # the synthetic study's tables are not touched
+    assert main(["table", "compare", "--preset", "smoke", "--runs", "runs", "--data", "semantickitti",
+                 "--data", "semanticstf"]) == 0  # records are found by kind: the path is not needed  # fmt: skip
+    assert "| Ours (lga)" in capsys.readouterr().out
+    assert main(["table", "compare", "--preset", "smoke", "--runs", "runs"]) == 2  # the synthetic study has none
+    capsys.readouterr()
+    assert main(["corrupt", str(kitti), "kitti-c", "--corruptions", "fog,beam_missing", "--severities", "heavy"]) == 0
+    for method in ("source_only", "lga"):  # two rows (eight steps leave some models predicting no class right)
+        shutil.copytree(tmp_path / f"runs/semantickitti-to-semanticstf/smoke/{method}",
+                        tmp_path / f"two/semantickitti-to-semanticstf/smoke/{method}")  # fmt: skip
+    robustness = ["robustness", "--tree", "kitti-c", "--preset", "smoke", "--seeds", "0", "--runs", "two",
+                  "--out", "rob", "--no-figures", "--data", "semantickitti", "--data", "semanticstf"]  # fmt: skip
+    assert main(robustness) == 0  # the real-data runs' models, scored on the corrupted real source
+    assert "SemanticKITTI -> SemanticSTF models on kitti-c" in capsys.readouterr().out
+    scored = sorted(p.parent.name for p in (tmp_path / "rob/kitti-c/smoke").glob("*/seed0.json"))
+    assert scored == ["lga", "source_only"]
+    assert (tmp_path / "results/tables/smoke-semantickitti-semanticstf/robustness.md").is_file()

@@ -10,7 +10,7 @@ import argparse
 import math
 import os
 import sys
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 
 from . import __version__
 from .datasets import DATASETS
@@ -249,26 +249,35 @@ def _study(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from .engine.run import run
+    from .engine.train import check_device
     from .formats import output_folder
-    from .studies import needed, requests
+    from .studies import needed, parse_data, requests
     from .tables import build, render, write_all
 
     studies, names = needed([args.name])
+    paths = parse_data(args.data)
     if args.robustness and "compare" not in [s.name for s in studies]:
         raise StfbenchError(f"--robustness scores Table I's runs: study {args.name} has none")
-    tables_dir = output_folder("--tables", args.tables or f"results/tables/{args.preset}", not args.dry_run)
+    if args.robustness and paths:
+        raise StfbenchError("--robustness scores on the synthetic KITTI-like corrupted tree; score runs on "
+                            "real data with `stfbench robustness --tree TREE --data ...` (a tree from "
+                            "`stfbench corrupt`)")  # fmt: skip
+    check_device(args.device)
+    tables_dir = output_folder("--tables", args.tables or _results("tables", args.preset, paths), not args.dry_run)
     figures_dir = (
         None
         if args.no_figures
-        else output_folder("--figures", args.figures or f"results/figures/{args.preset}", not args.dry_run)
+        else output_folder("--figures", args.figures or _results("figures", args.preset, paths), not args.dry_run)
     )
+    options = {"runs_dir": Path(args.runs), "jobs": args.jobs, "force": args.force, "device": args.device,
+               "threads": args.threads}  # fmt: skip
     if args.dry_run:
         from .engine.run import preview
         from .records import RunCosts
 
         costs = RunCosts(Path(args.runs))  # read once for every study
-        options = {"runs_dir": Path(args.runs), "jobs": args.jobs, "force": args.force}
-        groups = [preview(r, _Bars(), costs) for s in studies for r in requests(s, args.preset, args.seeds, **options)]
+        groups = [preview(r, _Bars(), costs) for s in studies for r in requests(s, args.preset, args.seeds, paths,
+                                                                                   **options)]  # fmt: skip
         return _dry_run(groups, args.jobs)
     report = _report
     if args.robustness:
@@ -284,11 +293,11 @@ def _study(args: argparse.Namespace) -> int:
 
     failed = False
     for study in studies:
-        print(f"study {study.name}: {study.title}")
-        for job in requests(study, args.preset, args.seeds, runs_dir=Path(args.runs), jobs=args.jobs, force=args.force):
+        print(f"study {study.name}: {study.on(paths).title}")
+        for job in requests(study, args.preset, args.seeds, paths, **options):
             failed |= any(err for _, _, err in run(job, _Bars(), report))
-    tables = {name: build(name, Path(args.runs), args.preset, args.protocol, skip_unreadable=args.skip_unreadable)
-              for name in names}  # fmt: skip
+    tables = {name: build(name, Path(args.runs), args.preset, args.protocol, skip_unreadable=args.skip_unreadable,
+                          real=paths) for name in names}  # fmt: skip
     for name, group in tables.items():
         for path in write_all(name, group, tables_dir):
             print(f"wrote {path}")
@@ -301,6 +310,12 @@ def _study(args: argparse.Namespace) -> int:
         print()
         print(render([table], "markdown", reported=False).rstrip())
     return 1 if failed else 0
+
+
+def _results(what: str, preset: str, real: Collection[str]) -> str:
+    """Where a study's tables or figures go by default: ``results/WHAT/PRESET``, and for runs on real
+    datasets ``results/WHAT/PRESET-KIND[-KIND]`` (so that they never overwrite the synthetic study's)."""
+    return f"results/{what}/{'-'.join([preset, *sorted(real)])}"
 
 
 def _dry_run(groups: list[list], jobs: int) -> int:
@@ -438,21 +453,28 @@ def _robustness(args: argparse.Namespace) -> int:
     from . import robustness as rb
     from .corruptions import open_tree
     from .engine.train import check_device
-    from .studies import STUDIES
+    from .studies import STUDIES, parse_data
     from .tables import load_runs
     from .tables import robustness as table
 
     check_device(args.device)  # before a default tree is written (minutes)
-    study = STUDIES["compare"]
+    real = parse_data(args.data, need_path=False)
+    if real and not args.tree:
+        raise StfbenchError("--data: the default corrupted tree is of the synthetic KITTI-like source; give "
+                            "the tree to score on with --tree (a SemanticKITTI-C layout, as `stfbench corrupt` "
+                            "writes)")  # fmt: skip
+    study = STUDIES["compare"].on(real)
     runs, _, _ = load_runs(study, Path(args.runs), args.preset, offer_skip=False)
     seeds = set(args.seeds)
     chosen = [(r.label, rec) for r in runs for k, rec in sorted(r.records.items()) if k in seeds]
     if args.baseline is not None:
         study = replace(study, baseline=table.row_label(study, args.baseline))
     if not any(label == study.baseline for label, _ in chosen):
+        data = "".join(f" --data {k}:PATH" for k in sorted(real))
         raise StfbenchError(f"no {args.preset} record of the baseline {study.baseline} (seeds "
-                            f"{', '.join(map(str, sorted(seeds)))}) under {args.runs}: run `stfbench study compare "
-                            f"--preset {args.preset}` first")  # fmt: skip
+                            f"{', '.join(map(str, sorted(seeds)))}) under {args.runs} ({study.source} -> "
+                            f"{study.target}): run `stfbench study compare --preset {args.preset}{data}` "
+                            "first")  # fmt: skip
     given = open_tree(args.tree) if args.tree else None
     name = rb.tree_name(given) if given else rb.DEFAULT_TREE
     if not args.force:  # missing checkpoints are said before a default tree is written (minutes)
@@ -469,14 +491,14 @@ def _robustness(args: argparse.Namespace) -> int:
         print(f"wrote {job.record} ({seconds:.0f} s{lent})")
 
     rb.run_all(todo, tree, digest, args.device, args.threads, report, _progress("levels"), levels)
-    t = table.build(Path(args.out), args.preset, name, args.protocol, seeds=args.seeds,
+    t = table.build(Path(args.out), args.preset, name, args.protocol, study, seeds=args.seeds,
                     runs_dir=Path(args.runs), baseline=args.baseline)  # fmt: skip
-    for path in table.write_all(t, Path(args.tables or f"results/tables/{args.preset}")):
+    for path in table.write_all(t, Path(args.tables or _results("tables", args.preset, real))):
         print(f"wrote {path}")
     if not args.no_figures:
         from .figures import robustness_heatmap
 
-        figures = Path(args.figures or f"results/figures/{args.preset}")
+        figures = Path(args.figures or _results("figures", args.preset, real))
         print(f"wrote {robustness_heatmap(t, figures / 'robustness.png')}")
     print()
     print(table.markdown(t).rstrip())
@@ -486,8 +508,10 @@ def _robustness(args: argparse.Namespace) -> int:
 def _table(args: argparse.Namespace) -> int:
     from pathlib import Path
 
+    from .studies import STUDIES, parse_data
     from .tables import build, render, write_all
 
+    real = parse_data(args.data, need_path=False)
     given = {"--robustness": args.robustness, "--tree": args.tree, "--seeds": args.seeds, "--baseline": args.baseline}
     if args.name != "robustness" and any(v is not None for v in given.values()):
         flag = next(k for k, v in given.items() if v is not None)
@@ -506,11 +530,14 @@ def _table(args: argparse.Namespace) -> int:
 
             tree = tree_name(open_tree(tree))
         t = table.build(Path(args.robustness or "results/robustness"), args.preset, tree, args.protocol,
-                        seeds=args.seeds, runs_dir=Path(args.runs), baseline=args.baseline)  # fmt: skip
+                        STUDIES["compare"].on(real), seeds=args.seeds, runs_dir=Path(args.runs),
+                        baseline=args.baseline)  # fmt: skip
         written = table.write_all(t, Path(args.out)) if args.out else []
         measured, text = table.markdown(t), lambda fmt: table.render(t, fmt)
     else:
-        t = build(args.name, Path(args.runs), args.preset, args.protocol, skip_unreadable=args.skip_unreadable)
+        t = build(
+            args.name, Path(args.runs), args.preset, args.protocol, skip_unreadable=args.skip_unreadable, real=real
+        )
         written = write_all(args.name, t, Path(args.out)) if args.out else []
         measured, text = render(t, "markdown", reported=False), lambda fmt: render(t, fmt)
     if args.figures:
@@ -534,9 +561,12 @@ def _table(args: argparse.Namespace) -> int:
 def _confusion(args: argparse.Namespace) -> int:
     from pathlib import Path
 
+    from .studies import parse_data
     from .tables import confusion
 
-    t = confusion.build(args.study, Path(args.runs), args.preset, args.cls, args.weather, args.part, args.by, args.top)
+    real = parse_data(args.data, need_path=False)
+    t = confusion.build(args.study, Path(args.runs), args.preset, args.cls, args.weather, args.part, args.by, args.top,
+                        real)  # fmt: skip
     print(confusion.as_json(t) if args.format == "json" else confusion.markdown(t), end="")
     return 0
 
@@ -632,6 +662,11 @@ def _presets(args: argparse.Namespace) -> int:
 
 DRY_RUN = ("run nothing (only the data is prepared): list each run as complete, to resume or to run, with its "
            "time estimated from the complete records of the same variant and schedule, and the total")  # fmt: skip
+
+DATA = ("a real dataset read in place of its synthetic twin, KIND:PATH: semantickitti (the KITTI-like source), "
+        "semanticstf (the STF-like target; the Oracle trains on its train split), synlidar (Table IV's source); "
+        "once per dataset")  # fmt: skip
+READ_DATA = "the records of runs on real datasets (as the study's --data; the kind alone will do: semanticstf)"
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -734,6 +769,10 @@ def build_parser() -> argparse.ArgumentParser:
     study.add_argument("--preset", type=PRESET, default="cpu", help="schedule (default cpu, the committed study)")
     study.add_argument("--seeds", nargs="+", type=SEED,
                        help="default: the committed study's (compare 0-4; ablation, synlidar, bridge 0-2)")  # fmt: skip
+    study.add_argument("--data", action="append", default=[], metavar="KIND:PATH", help=DATA)
+    study.add_argument("--device", default="cpu", help="cpu or cuda[:N] (recorded; each run on it)")
+    study.add_argument("--threads", type=POSITIVE, default=1,
+                       help="torch threads per run (recorded; results depend on it)")  # fmt: skip
     study.add_argument("--jobs", type=POSITIVE, default=2, help="runs in parallel (default 2)")
     study.add_argument("--runs", type=FOLDER, default="results/runs", help="records folder (default results/runs)")
     study.add_argument("--tables", type=FOLDER, help="where the tables go (default results/tables/PRESET)")
@@ -774,6 +813,7 @@ def build_parser() -> argparse.ArgumentParser:
     rob.add_argument("--preset", type=PRESET, default="cpu", help="whose runs (default cpu)")
     rob.add_argument("--seeds", nargs="+", type=SEED, default=[0, 1, 2], help="default 0 1 2")
     rob.add_argument("--runs", type=FOLDER, default="results/runs", help="run records folder (default results/runs)")
+    rob.add_argument("--data", action="append", default=[], metavar="KIND[:PATH]", help=READ_DATA + "; needs --tree")
     rob.add_argument("--checkpoints", type=FOLDER, default=str(CHECKPOINTS), help="checkpoint folder")
     rob.add_argument(
         "--out", type=FOLDER, default="results/robustness", help="robustness records (default results/robustness)"
@@ -800,6 +840,7 @@ def build_parser() -> argparse.ArgumentParser:
     table.add_argument("--baseline", metavar="METHOD", help="table robustness: the row CE is measured against "
                        "(default source_only)")  # fmt: skip
     table.add_argument("--runs", type=FOLDER, default="results/runs", help="records folder (default results/runs)")
+    table.add_argument("--data", action="append", default=[], metavar="KIND[:PATH]", help=READ_DATA)
     table.add_argument("--preset", type=PRESET, default="cpu", help="whose records (default cpu)")
     table.add_argument("--protocol", default="semantickitti", choices=("semantickitti", "mmdet3d", "pointdr"))
     table.add_argument("--format", default="markdown", choices=FORMATS, help="printed format (default markdown)")
@@ -825,6 +866,7 @@ def build_parser() -> argparse.ArgumentParser:
                       "labelled it truly are (precision first)")  # fmt: skip
     conf.add_argument("--top", type=int, default=3, help="other classes shown by name (default 3; the rest summed)")
     conf.add_argument("--runs", type=FOLDER, default="results/runs", help="records folder (default results/runs)")
+    conf.add_argument("--data", action="append", default=[], metavar="KIND[:PATH]", help=READ_DATA)
     conf.add_argument("--preset", type=PRESET, default="cpu", help="whose records (default cpu)")
     conf.add_argument("--format", default="markdown", choices=("markdown", "json"), help="default markdown")
     conf.set_defaults(func=_confusion)

@@ -28,9 +28,11 @@ on that weather's column alone; the Source-only row shows the whole gain there.
 The ablations and the bridge average the same three seeds in every row (``common_seeds``): their
 LiDARWeather, full-adapter, Source-only and UniMix rows are Table I's runs, which have five.
 
-The target is always the STF-like val split. ``compare`` and ``synlidar`` measure differences against
-``source_only``, the ablations against ``lidarweather`` (the pipeline the adapter is added to). Table
-III has no row with all three components off; its seven rows are the ones below, and
+The target is the STF-like val split. Every study runs on the real datasets too (:meth:`Study.on`;
+``stfbench study NAME --data semantickitti:PATH --data semanticstf:PATH``): each real dataset stands in
+for its synthetic twin, and the records go to the real kinds' folders. ``compare`` and ``synlidar``
+measure differences against ``source_only``, the ablations against ``lidarweather`` (the pipeline the
+adapter is added to). Table III has no row with all three components off; its seven rows are the ones below, and
 :mod:`stfbench_methods.lga` defines what each combination computes. ``components`` adds one
 diagnostic row the paper does not have: lga's loss (class weights and entropy term, eqs. 4-7) on
 the SJ branch with no cues (``kappa=0``) and no drop, which separates the loss from the adapter; and two
@@ -44,12 +46,18 @@ say how much of what SJ costs a model on its own source comes from that noise.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
-from dataclasses import dataclass, field
+from collections.abc import Collection, Mapping, Sequence
+from dataclasses import dataclass, field, replace
+from pathlib import Path
 
+from .errors import StfbenchError
 from .registry import Registry
 from .taxonomy import CLASS_NAMES
 
+#: How the tables' titles name each dataset: the synthetic twins as the worlds are called, the real ones.
+NAMES = {"synthetic-kitti": "Synthetic KITTI-like", "synthetic-synlidar": "Synthetic SynLiDAR-like",
+         "synthetic-stf": "STF-like", "semantickitti": "SemanticKITTI", "synlidar": "SynLiDAR",
+         "semanticstf": "SemanticSTF"}  # fmt: skip
 THINGS6 = ("car", "bicycle", "motorcycle", "truck", "other-vehicle", "person")  # Tables II and III
 
 
@@ -96,6 +104,23 @@ class Study:
         from .engine.presets import derived
 
         return base if self.schedule is None else derived(base, self.schedule)
+
+    def on(self, real: Collection[str] = ()) -> Study:
+        """This study with the real datasets ``real`` (kinds: ``semantickitti``, ``semanticstf``,
+        ``synlidar``) in place of their synthetic twins wherever it reads one: its source, its target and
+        the source of a row trained elsewhere (the Oracle, on the STF-like train split, then trains on
+        SemanticSTF's). A study reads no dataset it is not given; the others stay synthetic."""
+        from .datasets import DATASETS
+
+        twin = {DATASETS[kind].synthetic: kind for kind in real}
+        on = lambda kind: twin.get(kind, kind) if kind else kind  # noqa: E731
+        title = self.title
+        for kind in (self.source, self.target):  # a title that names its data names it as NAMES does
+            title = title.replace(NAMES[kind], NAMES[on(kind)])
+        return replace(self, title=title, source=on(self.source), target=on(self.target),
+                       fixed_rows=None if self.fixed_rows is None else tuple(replace(r, source=on(r.source))
+                                                                           for r in self.fixed_rows),
+                       references=tuple(replace(r, source=on(r.source)) for r in self.references))  # fmt: skip
 
 
 def every_method() -> tuple[Row, ...]:
@@ -160,6 +185,30 @@ STUDIES: Registry[Study] = Registry.of(
 )  # fmt: skip
 
 
+def parse_data(texts: Sequence[str], need_path: bool = True) -> dict[str, Path | None]:
+    """``--data`` (given once per dataset): each real dataset a study reads in place of its synthetic twin,
+    ``KIND:PATH`` -> ``{kind: folder}``. A command that only reads records (``table``, ``confusion``,
+    ``robustness``) needs the kind alone (``need_path=False``: a path given is checked all the same)."""
+    from .datasets import DATASETS
+    from .engine.data import kinds, parse_spec
+
+    rows = lambda s: (*(s.fixed_rows or ()), *s.references)  # noqa: E731 (every_method's rows: the study's source)
+    read = {kind for s in STUDIES.values() for kind in (s.source, s.target, *(r.source for r in rows(s)))}
+    offered = [kind for kind, cls in DATASETS.items() if cls.synthetic in read]
+    out: dict[str, Path | None] = {}
+    for text in texts:
+        kind, sep, _ = text.partition(":")
+        if kind not in offered:
+            twin = kinds().get(kind, (None, False))[1]
+            what = "a synthetic twin (the studies' default)" if twin else "not a dataset a study reads"
+            raise StfbenchError(f"--data {text!r}: {kind} is {what}; --data takes one of "
+                                f"{', '.join(f'{k}:PATH' for k in offered)}")  # fmt: skip
+        if kind in out:
+            raise StfbenchError(f"--data {text!r}: {kind} is given twice")
+        out[kind] = parse_spec(text, "data").path if sep or need_path else None
+    return out
+
+
 def needed(tables: list[str]) -> tuple[list[Study], list[str]]:
     """The studies the named tables (``all``: every one) need, each once, and the tables to write: the
     named ones, and the per-weather table with ``compare`` (it is made from the same runs)."""
@@ -172,15 +221,21 @@ def needed(tables: list[str]) -> tuple[list[Study], list[str]]:
     return [STUDIES[s] for s in studies], [n for n in TABLES if n in names]
 
 
-def requests(study: Study, preset: str, seeds: list[int] | None, **options) -> list:
+def requests(
+    study: Study, preset: str, seeds: list[int] | None, paths: Mapping[str, Path] | None = None, **options
+) -> list:
     """The :class:`~stfbench.engine.run.Request` s that run every row of ``study`` and its reference rows
-    over ``seeds`` (default: the study's own), one per source; ``options`` as a request's (``runs_dir``,
-    ``jobs``, ``force``)."""
+    over ``seeds`` (default: the study's own), one per source. ``paths`` holds the folder of each real
+    dataset the study reads (``study.on(paths)``); ``options`` as a request's (``runs_dir``, ``jobs``,
+    ``force``, ``device``, ``threads``)."""
     from .engine.run import Request
 
+    paths = dict(paths or {})
+    study = study.on(paths)
+    spec = lambda kind: f"{kind}:{paths[kind]}" if kind in paths else kind  # noqa: E731
     by_source: dict[str, list[tuple[str, dict[str, str]]]] = {}
     for r in (*study.rows, *study.references):
         by_source.setdefault(r.source or study.source, []).append((r.method, dict(r.sets)))
     preset, seeds = study.preset(preset), list(seeds or study.seeds)
-    return [Request(methods=[], variants=variants, seeds=seeds, preset=preset, source=source, target=study.target,
-                    **options) for source, variants in by_source.items()]  # fmt: skip
+    return [Request(methods=[], variants=variants, seeds=seeds, preset=preset, source=spec(source),
+                    target=spec(study.target), **options) for source, variants in by_source.items()]  # fmt: skip

@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Collection
 from dataclasses import dataclass, field
 from itertools import pairwise
 from pathlib import Path
@@ -322,20 +323,25 @@ def build(
     protocol: str = "semantickitti",
     reps: int = 2000,
     skip_unreadable: bool = False,
+    real: Collection[str] = (),
 ) -> list[Table]:
-    """The tables ``stfbench table NAME`` prints: compare, weather, ablation (two tables), synlidar or bridge."""
+    """The tables ``stfbench table NAME`` prints: compare, weather, ablation (two tables), synlidar or bridge,
+    of the runs on the real datasets ``real`` where their studies read their synthetic twins
+    (:meth:`~stfbench.studies.Study.on`)."""
     kind = TABLES.get(name)
     tables = []
     for study_name in kind.studies:
-        study = STUDIES[study_name]
+        study = STUDIES[study_name].on(real)
         study_preset = study.preset(preset)
         runs, missing, notes = load_runs(study, runs_dir, study_preset, skip_unreadable)
         if not runs and study_name != kind.studies[0]:
             continue  # a companion table (Table I under plain CE) not run yet: the main table still stands
         if not runs:
+            data = "".join(f" --data {k}:PATH" for k in sorted(real))
             raise StfbenchError(
-                f"no complete records for study {study.name} under {runs_dir} (preset {preset}); "
-                f"run `stfbench study {kind.name} --preset {preset} --runs {runs_dir}` first"
+                f"no complete records for study {study.name} under {runs_dir} (preset {preset}, "
+                f"{study.source} -> {study.target}); run `stfbench study {kind.name} --preset {preset}{data} "
+                f"--runs {runs_dir}` first"
             )
         base = next((r for r in runs if r.label == study.baseline), None)
         refs, refs_missing = load_references(study, runs_dir, study_preset, runs)

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Collection
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -47,10 +48,11 @@ class Confusion:
 
 def build(
     study_name: str, runs_dir: Path, preset: str, cls: str, weather: str = ALL, part: str = "target",
-    by: str = "truth", top: int = 3,
+    by: str = "truth", top: int = 3, real: Collection[str] = (),
 ) -> Confusion:  # fmt: skip
-    """The shares of the module docstring for every row of ``study_name`` with complete records."""
-    study = STUDIES.get(study_name)
+    """The shares of the module docstring for every row of ``study_name`` with complete records (of its runs
+    on the real datasets ``real``: :meth:`~stfbench.studies.Study.on`)."""
+    study = STUDIES.get(study_name).on(real)
     for what, value, allowed in (("--class", cls, CLASS_NAMES), ("--weather", weather, (*WEATHERS, ALL)),
                                  ("--part", part, tuple(PARTS)), ("--by", by, BY)):  # fmt: skip
         if value not in allowed:
