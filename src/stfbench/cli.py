@@ -651,10 +651,11 @@ def _presets(args: argparse.Namespace) -> int:
 
     from .engine.presets import CHANGES, PRESETS
 
-    rows = [(p.name, p.source_scans or "all", p.target_scans or "all", p.iterations or f"{p.epochs} epochs",
-             p.batch_size, p.lr, p.backbone, p.description) for p in PRESETS.values()]  # fmt: skip
-    print(tabulate(rows, headers=("preset", "source", "target", "iterations", "batch", "lr", "backbone", ""),
-                   tablefmt="github"))  # fmt: skip
+    rows = [(p.name, p.source_scans or "all", p.source_val_scans, p.target_scans or "all",
+             p.iterations or f"{p.epochs} epochs", p.batch_size, p.lr, p.backbone, p.description)
+            for p in PRESETS.values()]  # fmt: skip
+    headers = ("preset", "source", "held out", "target", "iterations", "batch", "lr", "backbone", "")
+    print(tabulate(rows, headers=headers, tablefmt="github"))
     for name, changes in CHANGES.items():
         print(f"PRESET+{name}: PRESET with {', '.join(f'{k}={v}' for k, v in changes.items())}")
     return 0

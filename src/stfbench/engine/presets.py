@@ -163,7 +163,7 @@ PRESETS: Registry[Preset] = Registry.of(
             "the papers' GPU recipe on the real datasets (MinkUNet, 15 epochs)",
             None,
             None,
-            0,
+            1000,  # in-domain: every fourth scan of SemanticKITTI's val (sequence 08, 4,071 scans)
             batch_size=4,
             epochs=15,
             lr=0.24,
