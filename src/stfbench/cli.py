@@ -263,6 +263,8 @@ def _study(args: argparse.Namespace) -> int:
                             "real data with `stfbench robustness --tree TREE --data ...` (a tree from "
                             "`stfbench corrupt`)")  # fmt: skip
     check_device(args.device)
+    if args.jobs is None:  # two CPU runs fill this project's two cores; two runs on one GPU share its memory
+        args.jobs = 1 if args.device.startswith("cuda") else 2
     tables_dir = output_folder("--tables", args.tables or _results("tables", args.preset, paths), not args.dry_run)
     figures_dir = (
         None
@@ -774,7 +776,7 @@ def build_parser() -> argparse.ArgumentParser:
     study.add_argument("--device", default="cpu", help="cpu or cuda[:N] (recorded; each run on it)")
     study.add_argument("--threads", type=POSITIVE, default=1,
                        help="torch threads per run (recorded; results depend on it)")  # fmt: skip
-    study.add_argument("--jobs", type=POSITIVE, default=2, help="runs in parallel (default 2)")
+    study.add_argument("--jobs", type=POSITIVE, help="runs in parallel (default 2 on the CPU, 1 on CUDA)")
     study.add_argument("--runs", type=FOLDER, default="results/runs", help="records folder (default results/runs)")
     study.add_argument("--tables", type=FOLDER, help="where the tables go (default results/tables/PRESET)")
     study.add_argument("--figures", type=FOLDER, help="where the figures go (default results/figures/PRESET)")
