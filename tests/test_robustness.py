@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import copy
 import json
+import shutil
 from dataclasses import replace
 
 import numpy as np
@@ -164,7 +165,7 @@ def test_robustness_evaluates_the_saved_models_and_writes_the_table_and_heat_map
     run1 = json.loads((root / "results/runs/synthetic-kitti-to-synthetic-stf/tiny/source_only/seed1.json").read_text())
     assert base["stf_target_miou"]["per_seed"] == [
         pytest.approx(100 * r["metrics"]["semantickitti"]["all"]["miou"]) for r in (run, run1)]  # fmt: skip
-    assert "Agreement with the SemanticSTF-like table (3 methods, the same seeds): Spearman's rho" in (
+    assert "Agreement with the STF-like table (3 methods, the same seeds): Spearman's rho" in (
         root / "results/tables/tiny/robustness.md").read_text()  # fmt: skip
     capsys.readouterr()
     assert main(args) == 0  # nothing is evaluated twice
@@ -178,6 +179,20 @@ def test_robustness_evaluates_the_saved_models_and_writes_the_table_and_heat_map
     assert main(["table", "robustness", "--preset", "tiny", "--readme", str(doc)]) == 0
     held = readme.block(doc.read_text(), "robustness")
     assert held.strip() == (root / "results/tables/tiny/robustness.md").read_text().strip()
+
+
+def test_a_rows_target_miou_comes_only_from_the_runs_its_robustness_records_scored(study, tmp_path):
+    from stfbench.tables import robustness as table
+
+    root, _ = study
+    runs = tmp_path / "runs"
+    shutil.copytree(root / "results/runs", runs)
+    other = runs / "synthetic-kitti-to-synthetic-stf/tiny/dropout/seed0.json"  # as if rerun with other settings
+    other.write_text(json.dumps({**json.loads(other.read_text()), "config_hash": "another"}))
+    t = table.build(root / "results/robustness", "tiny", "synthetic-kitti-c", runs_dir=runs)
+    target = {ln.label: ln.target.n for ln in t.lines}
+    assert target == {"Source-only": 2, "Dropout": 0, "Perturbation": 2}
+    assert f"No target mIoU for Dropout: the run records under {runs} are not the runs" in " ".join(t.notes)
 
 
 def test_the_baseline_of_ce_is_a_named_row_source_only_by_default(tmp_path):

@@ -251,36 +251,37 @@ def _study(args: argparse.Namespace) -> int:
     from .engine.run import run
     from .engine.train import check_device
     from .formats import output_folder
-    from .studies import needed, parse_data, requests
+    from .studies import check_data, needed, parse_data, requests
     from .tables import build, render, write_all
 
     studies, names = needed([args.name])
-    paths = parse_data(args.data)
+    real = parse_data(args.data)
+    check_data(studies, real, args.preset)
     if args.robustness and "compare" not in [s.name for s in studies]:
         raise StfbenchError(f"--robustness scores Table I's runs: study {args.name} has none")
-    if args.robustness and paths:
+    if args.robustness and real:
         raise StfbenchError("--robustness scores on the synthetic KITTI-like corrupted tree; score runs on "
                             "real data with `stfbench robustness --tree TREE --data ...` (a tree from "
                             "`stfbench corrupt`)")  # fmt: skip
     check_device(args.device)
-    if args.jobs is None:  # two CPU runs fill this project's two cores; two runs on one GPU share its memory
-        args.jobs = 1 if args.device.startswith("cuda") else 2
-    tables_dir = output_folder("--tables", args.tables or _results("tables", args.preset, paths), not args.dry_run)
+    # two CPU runs fill this project's two cores; two runs on one GPU would share its memory
+    jobs = args.jobs or (1 if args.device.startswith("cuda") else 2)
+    tables_dir = output_folder("--tables", args.tables or default_output("tables", args.preset, real), not args.dry_run)
     figures_dir = (
         None
         if args.no_figures
-        else output_folder("--figures", args.figures or _results("figures", args.preset, paths), not args.dry_run)
+        else output_folder("--figures", args.figures or default_output("figures", args.preset, real), not args.dry_run)
     )
-    options = {"runs_dir": Path(args.runs), "jobs": args.jobs, "force": args.force, "device": args.device,
+    options = {"runs_dir": Path(args.runs), "jobs": jobs, "force": args.force, "device": args.device,
                "threads": args.threads}  # fmt: skip
     if args.dry_run:
         from .engine.run import preview
         from .records import RunCosts
 
         costs = RunCosts(Path(args.runs))  # read once for every study
-        groups = [preview(r, _Bars(), costs) for s in studies for r in requests(s, args.preset, args.seeds, paths,
+        groups = [preview(r, _Bars(), costs) for s in studies for r in requests(s, args.preset, args.seeds, real,
                                                                                    **options)]  # fmt: skip
-        return _dry_run(groups, args.jobs)
+        return _dry_run(groups, jobs)
     report = _report
     if args.robustness:
         from .robustness import Scorer
@@ -295,11 +296,11 @@ def _study(args: argparse.Namespace) -> int:
 
     failed = False
     for study in studies:
-        print(f"study {study.name}: {study.on(paths).title}")
-        for job in requests(study, args.preset, args.seeds, paths, **options):
+        print(f"study {study.name}: {study.on(real).title}")
+        for job in requests(study, args.preset, args.seeds, real, **options):
             failed |= any(err for _, _, err in run(job, _Bars(), report))
     tables = {name: build(name, Path(args.runs), args.preset, args.protocol, skip_unreadable=args.skip_unreadable,
-                          real=paths) for name in names}  # fmt: skip
+                          real=real) for name in names}  # fmt: skip
     for name, group in tables.items():
         for path in write_all(name, group, tables_dir):
             print(f"wrote {path}")
@@ -314,7 +315,7 @@ def _study(args: argparse.Namespace) -> int:
     return 1 if failed else 0
 
 
-def _results(what: str, preset: str, real: Collection[str]) -> str:
+def default_output(what: str, preset: str, real: Collection[str]) -> str:
     """Where a study's tables or figures go by default: ``results/WHAT/PRESET``, and for runs on real
     datasets ``results/WHAT/PRESET-KIND[-KIND]`` (so that they never overwrite the synthetic study's)."""
     return f"results/{what}/{'-'.join([preset, *sorted(real)])}"
@@ -455,7 +456,7 @@ def _robustness(args: argparse.Namespace) -> int:
     from . import robustness as rb
     from .corruptions import open_tree
     from .engine.train import check_device
-    from .studies import STUDIES, parse_data
+    from .studies import STUDIES, data_flags, parse_data
     from .tables import load_runs
     from .tables import robustness as table
 
@@ -472,11 +473,10 @@ def _robustness(args: argparse.Namespace) -> int:
     if args.baseline is not None:
         study = replace(study, baseline=table.row_label(study, args.baseline))
     if not any(label == study.baseline for label, _ in chosen):
-        data = "".join(f" --data {k}:PATH" for k in sorted(real))
         raise StfbenchError(f"no {args.preset} record of the baseline {study.baseline} (seeds "
                             f"{', '.join(map(str, sorted(seeds)))}) under {args.runs} ({study.source} -> "
-                            f"{study.target}): run `stfbench study compare --preset {args.preset}{data}` "
-                            "first")  # fmt: skip
+                            f"{study.target}): run `stfbench study compare --preset {args.preset}"
+                            f"{data_flags(real)}` first")  # fmt: skip
     given = open_tree(args.tree) if args.tree else None
     name = rb.tree_name(given) if given else rb.DEFAULT_TREE
     if not args.force:  # missing checkpoints are said before a default tree is written (minutes)
@@ -495,12 +495,12 @@ def _robustness(args: argparse.Namespace) -> int:
     rb.run_all(todo, tree, digest, args.device, args.threads, report, _progress("levels"), levels)
     t = table.build(Path(args.out), args.preset, name, args.protocol, study, seeds=args.seeds,
                     runs_dir=Path(args.runs), baseline=args.baseline)  # fmt: skip
-    for path in table.write_all(t, Path(args.tables or _results("tables", args.preset, real))):
+    for path in table.write_all(t, Path(args.tables or default_output("tables", args.preset, real))):
         print(f"wrote {path}")
     if not args.no_figures:
         from .figures import robustness_heatmap
 
-        figures = Path(args.figures or _results("figures", args.preset, real))
+        figures = Path(args.figures or default_output("figures", args.preset, real))
         print(f"wrote {robustness_heatmap(t, figures / 'robustness.png')}")
     print()
     print(table.markdown(t).rstrip())
@@ -519,6 +519,9 @@ def _table(args: argparse.Namespace) -> int:
         flag = next(k for k, v in given.items() if v is not None)
         raise StfbenchError(f"{flag} applies to `stfbench table robustness` only; table {args.name} takes the "
                             "seeds its records have")  # fmt: skip
+    if args.name == "robustness" and real and not args.tree:
+        raise StfbenchError("--data: table robustness of runs on real data needs the --tree they were scored on "
+                            "(the default tree is of the synthetic KITTI-like source)")  # fmt: skip
     if args.name == "robustness" and args.skip_unreadable:
         raise StfbenchError("--skip-unreadable applies to the run tables; `table robustness` needs every record "
                             "it reads")  # fmt: skip
@@ -568,7 +571,7 @@ def _confusion(args: argparse.Namespace) -> int:
 
     real = parse_data(args.data, need_path=False)
     t = confusion.build(args.study, Path(args.runs), args.preset, args.cls, args.weather, args.part, args.by, args.top,
-                        real)  # fmt: skip
+                        real=real)  # fmt: skip
     print(confusion.as_json(t) if args.format == "json" else confusion.markdown(t), end="")
     return 0
 
@@ -773,13 +776,16 @@ def build_parser() -> argparse.ArgumentParser:
     study.add_argument("--seeds", nargs="+", type=SEED,
                        help="default: the committed study's (compare 0-4; ablation, synlidar, bridge 0-2)")  # fmt: skip
     study.add_argument("--data", action="append", default=[], metavar="KIND:PATH", help=DATA)
-    study.add_argument("--device", default="cpu", help="cpu or cuda[:N] (recorded; each run on it)")
+    study.add_argument("--device", default="cpu", help="cpu or cuda[:N] (part of each run's record key: a later "
+                       "`study --dry-run` or `table` of the same runs names it too)")  # fmt: skip
     study.add_argument("--threads", type=POSITIVE, default=1,
                        help="torch threads per run (recorded; results depend on it)")  # fmt: skip
     study.add_argument("--jobs", type=POSITIVE, help="runs in parallel (default 2 on the CPU, 1 on CUDA)")
     study.add_argument("--runs", type=FOLDER, default="results/runs", help="records folder (default results/runs)")
-    study.add_argument("--tables", type=FOLDER, help="where the tables go (default results/tables/PRESET)")
-    study.add_argument("--figures", type=FOLDER, help="where the figures go (default results/figures/PRESET)")
+    study.add_argument("--tables", type=FOLDER, help="where the tables go (default results/tables/PRESET, with "
+                       "-KIND for each --data)")  # fmt: skip
+    study.add_argument("--figures", type=FOLDER, help="where the figures go (default results/figures/PRESET, with "
+                       "-KIND for each --data)")  # fmt: skip
     study.add_argument("--no-figures", action="store_true", help="write the tables only")
     study.add_argument("--protocol", default="semantickitti", choices=("semantickitti", "mmdet3d", "pointdr"))
     study.add_argument("--force", action="store_true", help="rerun even where a complete record exists")
@@ -821,8 +827,10 @@ def build_parser() -> argparse.ArgumentParser:
     rob.add_argument(
         "--out", type=FOLDER, default="results/robustness", help="robustness records (default results/robustness)"
     )
-    rob.add_argument("--tables", type=FOLDER, help="where the table goes (default results/tables/PRESET)")
-    rob.add_argument("--figures", type=FOLDER, help="where the heat map goes (default results/figures/PRESET)")
+    rob.add_argument("--tables", type=FOLDER, help="where the table goes (default results/tables/PRESET, with -KIND "
+                     "for each --data)")  # fmt: skip
+    rob.add_argument("--figures", type=FOLDER, help="where the heat map goes (default results/figures/PRESET, with "
+                     "-KIND for each --data)")  # fmt: skip
     rob.add_argument("--no-figures", action="store_true", help="write the table only")
     rob.add_argument("--device", default="cpu", help="cpu or cuda[:N]")
     rob.add_argument("--threads", type=POSITIVE, default=1)

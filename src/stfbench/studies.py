@@ -105,22 +105,37 @@ class Study:
 
         return base if self.schedule is None else derived(base, self.schedule)
 
+    @property
+    def reads(self) -> frozenset[str]:
+        """The kinds of data this study's runs read: its source, its target, a row's own source (rows of
+        :func:`every_method` train on the study's source)."""
+        rows = (*(self.fixed_rows or ()), *self.references)
+        return frozenset((self.source, self.target, *(r.source for r in rows if r.source)))
+
     def on(self, real: Collection[str] = ()) -> Study:
         """This study with the real datasets ``real`` (kinds: ``semantickitti``, ``semanticstf``,
         ``synlidar``) in place of their synthetic twins wherever it reads one: its source, its target and
         the source of a row trained elsewhere (the Oracle, on the STF-like train split, then trains on
-        SemanticSTF's). A study reads no dataset it is not given; the others stay synthetic."""
+        SemanticSTF's). A study reads no dataset it is not given; the others stay synthetic. The title
+        and the labels that name a swapped dataset name the real one (:data:`NAMES`)."""
         from .datasets import DATASETS
 
         twin = {DATASETS[kind].synthetic: kind for kind in real}
-        on = lambda kind: twin.get(kind, kind) if kind else kind  # noqa: E731
-        title = self.title
-        for kind in (self.source, self.target):  # a title that names its data names it as NAMES does
-            title = title.replace(NAMES[kind], NAMES[on(kind)])
-        return replace(self, title=title, source=on(self.source), target=on(self.target),
-                       fixed_rows=None if self.fixed_rows is None else tuple(replace(r, source=on(r.source))
-                                                                           for r in self.fixed_rows),
-                       references=tuple(replace(r, source=on(r.source)) for r in self.references))  # fmt: skip
+        if not twin.keys() & self.reads:
+            return self
+
+        def swap(kind: str | None) -> str | None:
+            return twin.get(kind, kind) if kind else kind
+
+        def named(text: str) -> str:
+            for old, new in twin.items():
+                text = text.replace(NAMES.get(old, old), NAMES.get(new, new))
+            return text
+
+        rows = None if self.fixed_rows is None else tuple(replace(r, source=swap(r.source)) for r in self.fixed_rows)
+        references = tuple(replace(r, label=named(r.label), source=swap(r.source)) for r in self.references)
+        return replace(self, title=named(self.title), source=swap(self.source), target=swap(self.target),
+                       fixed_rows=rows, references=references)  # fmt: skip
 
 
 def every_method() -> tuple[Row, ...]:
@@ -192,8 +207,7 @@ def parse_data(texts: Sequence[str], need_path: bool = True) -> dict[str, Path |
     from .datasets import DATASETS
     from .engine.data import kinds, parse_spec
 
-    rows = lambda s: (*(s.fixed_rows or ()), *s.references)  # noqa: E731 (every_method's rows: the study's source)
-    read = {kind for s in STUDIES.values() for kind in (s.source, s.target, *(r.source for r in rows(s)))}
+    read = {kind for s in STUDIES.values() for kind in s.reads}
     offered = [kind for kind, cls in DATASETS.items() if cls.synthetic in read]
     out: dict[str, Path | None] = {}
     for text in texts:
@@ -207,6 +221,32 @@ def parse_data(texts: Sequence[str], need_path: bool = True) -> dict[str, Path |
             raise StfbenchError(f"--data {text!r}: {kind} is given twice")
         out[kind] = parse_spec(text, "data").path if sep or need_path else None
     return out
+
+
+def data_flags(real: Collection[str]) -> str:
+    """`` --data KIND:PATH`` for each kind of ``real``: what a message tells a user to add."""
+    return "".join(f" --data {kind}:PATH" for kind in sorted(real))
+
+
+def check_data(studies: Sequence[Study], real: Collection[str], preset: str) -> None:
+    """Refuse, before any run, a ``--data`` that none of ``studies`` reads, and a preset that trains or
+    evaluates whole datasets where a study would read a synthetic twin (``paper``: ``study all`` given
+    SemanticKITTI and SemanticSTF would otherwise stop at Table IV, days in, for want of SynLiDAR)."""
+    from .datasets import DATASETS
+    from .engine.presets import get_preset
+
+    read = {kind for s in studies for kind in s.reads}
+    unread = sorted(kind for kind in real if DATASETS[kind].synthetic not in read)
+    if unread:
+        raise StfbenchError(f"--data {unread[0]}: no study asked for reads it ({', '.join(s.name for s in studies)} "
+                            f"read {', '.join(sorted(read))})")  # fmt: skip
+    p = get_preset(preset)
+    if p.source_scans is None or p.target_scans is None:
+        twins = sorted(kind for s in studies for kind in s.on(real).reads if kind.startswith("synthetic"))
+        if twins:
+            wanted = sorted({kind for kind, cls in DATASETS.items() if cls.synthetic in twins})
+            raise StfbenchError(f"preset {preset} reads whole datasets, and the studies would read {twins[0]}: "
+                                f"give{data_flags(wanted)}")  # fmt: skip
 
 
 def needed(tables: list[str]) -> tuple[list[Study], list[str]]:

@@ -163,7 +163,7 @@ PRESETS: Registry[Preset] = Registry.of(
             "the papers' GPU recipe on the real datasets (MinkUNet, 15 epochs)",
             None,
             None,
-            1000,  # in-domain: every fourth scan of SemanticKITTI's val (sequence 08, 4,071 scans)
+            1000,  # in-domain: 1,000 evenly spaced of SemanticKITTI's 4,071 val scans (sequence 08)
             batch_size=4,
             epochs=15,
             lr=0.24,

@@ -53,7 +53,7 @@ from ..metrics import ALL, class_iou_of_counts, iou_counts, precision_recall_of_
 from ..records import read_record, run_parts, seed_records, variant_folder
 from ..registry import Registry
 from ..stats import Cell, Difference, Runs, paired_difference, paired_resilience_difference, resilience, weather_drop
-from ..studies import STUDIES, Study
+from ..studies import STUDIES, Study, data_flags
 from ..taxonomy import CLASS_NAMES, SHORT_NAMES, WEATHER_LABELS, WEATHERS
 
 PAPER_DIR = Path(__file__).resolve().parent / "paper"  # package data: an install has them too
@@ -337,11 +337,10 @@ def build(
         if not runs and study_name != kind.studies[0]:
             continue  # a companion table (Table I under plain CE) not run yet: the main table still stands
         if not runs:
-            data = "".join(f" --data {k}:PATH" for k in sorted(real))
             raise StfbenchError(
                 f"no complete records for study {study.name} under {runs_dir} (preset {preset}, "
-                f"{study.source} -> {study.target}); run `stfbench study {kind.name} --preset {preset}{data} "
-                f"--runs {runs_dir}` first"
+                f"{study.source} -> {study.target}); run `stfbench study {kind.name} --preset {preset}"
+                f"{data_flags(real)} --runs {runs_dir}` first"
             )
         base = next((r for r in runs if r.label == study.baseline), None)
         refs, refs_missing = load_references(study, runs_dir, study_preset, runs)

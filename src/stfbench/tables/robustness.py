@@ -23,7 +23,7 @@ import numpy as np
 
 from ..errors import StfbenchError
 from ..stats import Cell, Difference
-from ..studies import STUDIES, Study
+from ..studies import NAMES, STUDIES, Study
 from .render import _nulls, _pm, _tex_block, seeds_text
 
 NAME = "robustness"
@@ -59,6 +59,7 @@ class RobustnessTable:
     lines: list[RobustLine]
     missing: list[str] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
+    target: str = "STF-like"  # how the study's target is named (studies.NAMES): the target mIoU column's
 
     @property
     def seeds(self) -> tuple[int, ...]:
@@ -156,16 +157,23 @@ def build(
             {(c, s): _cell({k: v[c, s] for k, v in level.items()}) for c in corruptions for s in severities},
         ))  # fmt: skip
     if runs_dir is not None:
-        notes += _agreement(lines, study, Path(runs_dir), preset, protocol)
+        scored = {variant: {k: r["run_hash"] for k, r in recs.items()} for _, variant, recs in rows}
+        notes += _agreement(lines, scored, study, Path(runs_dir), preset, protocol)
     info = {"name": tree, "digest": first["tree"]["digest"], "source": first["tree"].get("source"),
             "seed": first["tree"].get("seed"), "scans": len(first["tree"].get("scans", []))}  # fmt: skip
     title = f"Robustness to Robo3D's corruptions: {study.title.split(' (')[0]} models on {tree}"
-    return RobustnessTable(title, preset, info, study.baseline, corruptions, severities, lines, missing, notes)
+    return RobustnessTable(title, preset, info, study.baseline, corruptions, severities, lines, missing, notes,
+                           NAMES.get(study.target, study.target))  # fmt: skip
 
 
-def _agreement(lines: list[RobustLine], study: Study, runs_dir: Path, preset: str, protocol: str) -> list[str]:
-    """Fill each line's STF-like target mIoU from its run records (its own seeds) and say how the rankings
-    by mCE and by that mIoU agree (Spearman's rho over the rows that have both)."""
+def _agreement(
+    lines: list[RobustLine], scored: dict[str, dict[int, str]], study: Study, runs_dir: Path, preset: str,
+    protocol: str,
+) -> list[str]:  # fmt: skip
+    """Fill each line's STF-like target mIoU from its run records (its own seeds), where they are the very
+    runs its robustness records scored (``scored``: variant -> seed -> run hash; a run record of another
+    configuration, from another study or an older rerun, is not paired), and say how the rankings by mCE
+    and by that mIoU agree (Spearman's rho over the rows that have both)."""
     from scipy.stats import spearmanr
 
     from ..metrics import ALL
@@ -173,19 +181,27 @@ def _agreement(lines: list[RobustLine], study: Study, runs_dir: Path, preset: st
     from .build import load_runs
 
     runs = {r.variant: r for r in load_runs(study, runs_dir, preset, offer_skip=False)[0]}
+    unpaired = []
     for ln in lines:
         r = runs.get(ln.variant)
-        if r is not None and all(k in r.records for k in ln.mce.seeds):
-            ln.target = Runs(ln.label, ln.variant, {k: r.records[k] for k in ln.mce.seeds}).miou(ALL, protocol)
+        if r is None or not all(k in r.records for k in ln.mce.seeds):
+            continue
+        if any(r.records[k]["config_hash"] != scored[ln.variant][k] for k in ln.mce.seeds):
+            unpaired.append(ln.label)
+            continue
+        ln.target = Runs(ln.label, ln.variant, {k: r.records[k] for k in ln.mce.seeds}).miou(ALL, protocol)
+    notes = [f"No target mIoU for {', '.join(unpaired)}: the run records under {runs_dir} are not the runs these "
+             "robustness records scored (another configuration)."] if unpaired else []  # fmt: skip
     both = [ln for ln in lines if ln.target.n]
     if len(both) < 3:
-        return []
+        return notes
     mce, target = [ln.mce.mean for ln in both], [ln.target.mean for ln in both]
-    head = f"Agreement with the SemanticSTF-like table ({len(both)} methods, the same seeds): Spearman's rho"
+    name = NAMES.get(study.target, study.target)
+    head = f"Agreement with the {name} table ({len(both)} methods, the same seeds): Spearman's rho"
     if len(set(mce)) < 2 or len(set(target)) < 2:
-        return [f"{head} between mCE and STF-like target mIoU is undefined: every method ties on one of them."]
+        return [*notes, f"{head} between mCE and {name} target mIoU is undefined: every method ties on one of them."]
     rho = float(spearmanr(mce, target).statistic)
-    return [f"{head} between mCE and STF-like target mIoU = {rho:+.2f} (−1: the lower a method's corruption "
+    return [*notes, f"{head} between mCE and {name} target mIoU = {rho:+.2f} (−1: the lower a method's corruption "
             "error, the higher its target mIoU, always; 0: the two rankings are unrelated)."]  # fmt: skip
 
 
@@ -216,7 +232,7 @@ def caption(t: RobustnessTable) -> str:
 
 
 MIOU_NOTE = ("mIoU per corruption (mean of its severities) beside the clean mIoU and, from the run records, the "
-             "STF-like target mIoU of the same seeds, in % (mean ± sd over seeds)")  # fmt: skip
+             "{target} target mIoU of the same seeds, in % (mean ± sd over seeds)")  # fmt: skip
 RR_NOTE = "Resilience rate RR_i per corruption and mRR, in % (mean ± sd over seeds)"
 
 
@@ -229,7 +245,8 @@ def blocks(t: RobustnessTable) -> list[tuple[str, list[str], list[list[str]]]]:
              *_diff(ln.mce_diff, True), _pm(ln.mrr), *_diff(ln.mrr_diff)] for ln in t.lines]  # fmt: skip
     miou = [[ln.label, _pm(ln.clean), *[_pm(ln.miou[c]) for c in t.corruptions], _pm(ln.target)] for ln in t.lines]
     rr = [[ln.label, *[_pm(ln.rr[c]) for c in t.corruptions], _pm(ln.mrr)] for ln in t.lines]
-    return [(caption(t), head, rows), (MIOU_NOTE, ["method", "clean", *names, "STF-like target"], miou),
+    return [(caption(t), head, rows), (MIOU_NOTE.format(target=t.target), ["method", "clean", *names,
+            f"{t.target} target"], miou),
             (RR_NOTE, ["method", *names, "mRR"], rr)]  # fmt: skip
 
 
