@@ -384,7 +384,7 @@ CASES = [
     C("study --data of a missing folder", lambda w, m: ["study", "compare", "--preset", "tiny", "--data", "semanticstf:/nonexistent", "--dry-run"], 2, "/nonexistent", "not a folder"),
     C("study --data of one dataset twice", lambda w, m: ["study", "compare", "--preset", "tiny", "--data", f"semantickitti:{w.kitti}", "--data", f"semantickitti:{w.kitti}", "--dry-run"], 2, "--data", "given twice"),
     C("study --data with --robustness", lambda w, m: ["study", "compare", "--preset", "tiny", "--data", f"semantickitti:{w.kitti}", "--robustness", str(w.tmp / "rob")], 2, "--robustness", "stfbench robustness --tree"),
-    C("study --data of a dataset the study does not read", lambda w, m: ["study", "compare", "--preset", "tiny", "--data", f"synlidar:{w.kitti}", "--dry-run"], 2, "--data synlidar", "no study asked for reads it"),
+    C("study --data of a dataset the study does not read", lambda w, m: ["study", "compare", "--preset", "tiny", "--data", f"synlidar:{w.kitti}", "--dry-run"], 2, "--data synlidar", "none of the studies asked for (compare, plain_ce) reads it"),
     C("study all on the paper preset without SynLiDAR", lambda w, m: ["study", "all", "--preset", "paper", "--data", f"semantickitti:{w.kitti}", "--data", f"semanticstf:{w.stf}", "--dry-run"], 2, "preset paper", "synthetic-synlidar", "--data synlidar:PATH"),
     C("table robustness --data without --tree", lambda w, m: ["table", "robustness", "--preset", "tiny", "--data", "semantickitti"], 2, "--data", "--tree"),
     C("robustness --data without --tree", lambda w, m: ["robustness", "--preset", "tiny", "--data", "semantickitti"], 2, "--data", "--tree"),

@@ -238,8 +238,8 @@ def check_data(studies: Sequence[Study], real: Collection[str], preset: str) -> 
     read = {kind for s in studies for kind in s.reads}
     unread = sorted(kind for kind in real if DATASETS[kind].synthetic not in read)
     if unread:
-        raise StfbenchError(f"--data {unread[0]}: no study asked for reads it ({', '.join(s.name for s in studies)} "
-                            f"read {', '.join(sorted(read))})")  # fmt: skip
+        raise StfbenchError(f"--data {unread[0]}: none of the studies asked for ({', '.join(s.name for s in studies)}) "
+                            f"reads it; they read {', '.join(sorted(read))}")  # fmt: skip
     p = get_preset(preset)
     if p.source_scans is None or p.target_scans is None:
         twins = sorted(kind for s in studies for kind in s.on(real).reads if kind.startswith("synthetic"))
