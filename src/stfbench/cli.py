@@ -16,6 +16,7 @@ from . import __version__
 from .datasets import DATASETS
 from .engine.stop import Interrupted
 from .errors import StfbenchError
+from .metrics import PROTOCOLS
 from .paths import CHECKPOINTS
 from .taxonomy import LABEL_MAPS
 
@@ -260,9 +261,8 @@ def _study(args: argparse.Namespace) -> int:
     if args.robustness and "compare" not in [s.name for s in studies]:
         raise StfbenchError(f"--robustness scores Table I's runs: study {args.name} has none")
     if args.robustness and real:
-        raise StfbenchError("--robustness scores on the synthetic KITTI-like corrupted tree; score runs on "
-                            "real data with `stfbench robustness --tree TREE --data ...` (a tree from "
-                            "`stfbench corrupt`)")  # fmt: skip
+        raise StfbenchError(f"--robustness: {SYNTHETIC_TREE}; score runs on real data with "
+                            "`stfbench robustness --tree TREE --data ...`")  # fmt: skip
     check_device(args.device)
     # two CPU runs fill this project's two cores; two runs on one GPU would share its memory
     jobs = args.jobs or (1 if args.device.startswith("cuda") else 2)
@@ -463,9 +463,7 @@ def _robustness(args: argparse.Namespace) -> int:
     check_device(args.device)  # before a default tree is written (minutes)
     real = parse_data(args.data, need_path=False)
     if real and not args.tree:
-        raise StfbenchError("--data: the default corrupted tree is of the synthetic KITTI-like source; give "
-                            "the tree to score on with --tree (a SemanticKITTI-C layout, as `stfbench corrupt` "
-                            "writes)")  # fmt: skip
+        raise StfbenchError(f"--data: {SYNTHETIC_TREE}; give the tree to score on with --tree")
     study = STUDIES["compare"].on(real)
     runs, _, _ = load_runs(study, Path(args.runs), args.preset, offer_skip=False)
     seeds = set(args.seeds)
@@ -520,8 +518,7 @@ def _table(args: argparse.Namespace) -> int:
         raise StfbenchError(f"{flag} applies to `stfbench table robustness` only; table {args.name} takes the "
                             "seeds its records have")  # fmt: skip
     if args.name == "robustness" and real and not args.tree:
-        raise StfbenchError("--data: table robustness of runs on real data needs the --tree they were scored on "
-                            "(the default tree is of the synthetic KITTI-like source)")  # fmt: skip
+        raise StfbenchError(f"--data: {SYNTHETIC_TREE}; give the --tree the runs on real data were scored on")
     if args.name == "robustness" and args.skip_unreadable:
         raise StfbenchError("--skip-unreadable applies to the run tables; `table robustness` needs every record "
                             "it reads")  # fmt: skip
@@ -673,6 +670,13 @@ DATA = ("a real dataset read in place of its synthetic twin, KIND:PATH: semantic
         "semanticstf (the STF-like target; the Oracle trains on its train split), synlidar (Table IV's source); "
         "once per dataset")  # fmt: skip
 READ_DATA = "the records of runs on real datasets (as the study's --data; the kind alone will do: semanticstf)"
+SYNTHETIC_TREE = ("the default corrupted tree is of the synthetic KITTI-like source (a real one is written by "
+                  "`stfbench corrupt ROOT OUT`)")  # fmt: skip
+
+
+def _output_help(what: str, folder: str) -> str:
+    """``--tables`` / ``--figures`` help: ``what`` says what goes where, the default folder is ``folder``'s."""
+    return f"where {what} (default results/{folder}/PRESET, with -KIND for each --data)"
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -763,7 +767,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--scans", type=POSITIVE, help="evaluate this many target scans (default: the checkpoint's preset)")
     ev.add_argument("--device", default="cpu")
     ev.add_argument("--threads", type=POSITIVE, default=1)
-    ev.add_argument("--protocol", default="semantickitti", choices=("semantickitti", "mmdet3d", "pointdr"))
+    ev.add_argument("--protocol", default="semantickitti", choices=PROTOCOLS)
     ev.add_argument("--export-predictions", metavar="DIR", help="write sequences/XX/predictions/*.label in raw ids")
     ev.set_defaults(func=_eval)
 
@@ -782,12 +786,10 @@ def build_parser() -> argparse.ArgumentParser:
                        help="torch threads per run (recorded; results depend on it)")  # fmt: skip
     study.add_argument("--jobs", type=POSITIVE, help="runs in parallel (default 2 on the CPU, 1 on CUDA)")
     study.add_argument("--runs", type=FOLDER, default="results/runs", help="records folder (default results/runs)")
-    study.add_argument("--tables", type=FOLDER, help="where the tables go (default results/tables/PRESET, with "
-                       "-KIND for each --data)")  # fmt: skip
-    study.add_argument("--figures", type=FOLDER, help="where the figures go (default results/figures/PRESET, with "
-                       "-KIND for each --data)")  # fmt: skip
+    study.add_argument("--tables", type=FOLDER, help=_output_help("the tables go", "tables"))
+    study.add_argument("--figures", type=FOLDER, help=_output_help("the figures go", "figures"))
     study.add_argument("--no-figures", action="store_true", help="write the tables only")
-    study.add_argument("--protocol", default="semantickitti", choices=("semantickitti", "mmdet3d", "pointdr"))
+    study.add_argument("--protocol", default="semantickitti", choices=PROTOCOLS)
     study.add_argument("--force", action="store_true", help="rerun even where a complete record exists")
     skip_help = "leave out records that cannot be read (listed under the table) instead of failing"
     study.add_argument("--skip-unreadable", action="store_true", help=skip_help)
@@ -827,14 +829,12 @@ def build_parser() -> argparse.ArgumentParser:
     rob.add_argument(
         "--out", type=FOLDER, default="results/robustness", help="robustness records (default results/robustness)"
     )
-    rob.add_argument("--tables", type=FOLDER, help="where the table goes (default results/tables/PRESET, with -KIND "
-                     "for each --data)")  # fmt: skip
-    rob.add_argument("--figures", type=FOLDER, help="where the heat map goes (default results/figures/PRESET, with "
-                     "-KIND for each --data)")  # fmt: skip
+    rob.add_argument("--tables", type=FOLDER, help=_output_help("the table goes", "tables"))
+    rob.add_argument("--figures", type=FOLDER, help=_output_help("the heat map goes", "figures"))
     rob.add_argument("--no-figures", action="store_true", help="write the table only")
     rob.add_argument("--device", default="cpu", help="cpu or cuda[:N]")
     rob.add_argument("--threads", type=POSITIVE, default=1)
-    rob.add_argument("--protocol", default="semantickitti", choices=("semantickitti", "mmdet3d", "pointdr"))
+    rob.add_argument("--protocol", default="semantickitti", choices=PROTOCOLS)
     rob.add_argument("--force", action="store_true", help="evaluate again where a complete record exists (a "
                      "record of the same run on another tree lends its levels whose files are unchanged)")  # fmt: skip
     rob.add_argument("--baseline", metavar="METHOD", help="the row CE is measured against (default source_only)")
@@ -853,7 +853,7 @@ def build_parser() -> argparse.ArgumentParser:
     table.add_argument("--runs", type=FOLDER, default="results/runs", help="records folder (default results/runs)")
     table.add_argument("--data", action="append", default=[], metavar="KIND[:PATH]", help=READ_DATA)
     table.add_argument("--preset", type=PRESET, default="cpu", help="whose records (default cpu)")
-    table.add_argument("--protocol", default="semantickitti", choices=("semantickitti", "mmdet3d", "pointdr"))
+    table.add_argument("--protocol", default="semantickitti", choices=PROTOCOLS)
     table.add_argument("--format", default="markdown", choices=FORMATS, help="printed format (default markdown)")
     table.add_argument(
         "--out", type=FOLDER, metavar="DIR", help="write NAME.md, .tex, .csv and .json there instead of printing"

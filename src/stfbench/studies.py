@@ -125,7 +125,7 @@ class Study:
             return self
 
         def swap(kind: str | None) -> str | None:
-            return twin.get(kind, kind) if kind else kind
+            return twin.get(kind, kind)
 
         def named(text: str) -> str:
             for old, new in twin.items():
