@@ -154,9 +154,13 @@ def results(session: nox.Session) -> None:
     formats in results/tables/cpu, the figures in results/figures/cpu (all but Figure 5's, which needs the
     models) and each table's block in README.md; the robustness table once its records exist."""
     robustness = ["robustness"] * (ROOT / "results" / "robustness").is_dir()
+    # the robustness records are the rerun's: until its run records replace results/runs, the runs they
+    # scored (each row's STF-like target mIoU) are in results/runs-next
+    rerun = ["--runs", "results/runs-next"] * (ROOT / "results" / "runs-next").is_dir()
     for name in ["compare", "weather", "ablation", "synlidar", "bridge", *robustness]:
-        run(session, "stfbench", "table", name, "--out", "results/tables/cpu", "--figures", "results/figures/cpu",
-            "--readme", "README.md")  # fmt: skip
+        runs = rerun if name == "robustness" else []
+        run(session, "stfbench", "table", name, *runs, "--out", "results/tables/cpu", "--figures",
+            "results/figures/cpu", "--readme", "README.md")  # fmt: skip
 
 
 @nox.session(python=False)

@@ -16,6 +16,8 @@ from stfbench.tables import TABLES, build, readme, render
 
 REPO = Path(__file__).resolve().parents[1]
 RUNS = REPO / "results" / "runs"
+# the robustness records are the rerun's; until its run records replace results/runs they pair with these
+ROBUSTNESS_RUNS = next(p for p in (REPO / "results" / "runs-next", RUNS) if p.is_dir())
 TABLES_DIR = REPO / "results" / "tables" / "cpu"
 
 
@@ -31,7 +33,7 @@ def robustness_markdown() -> str | None:
         return None
     from stfbench.tables import robustness
 
-    return robustness.markdown(robustness.build(REPO / "results" / "robustness", "cpu", runs_dir=RUNS))
+    return robustness.markdown(robustness.build(REPO / "results" / "robustness", "cpu", runs_dir=ROBUSTNESS_RUNS))
 
 
 @pytest.mark.parametrize("name", list(TABLES))
@@ -113,7 +115,7 @@ def test_every_interval_the_readme_quotes_is_in_a_committed_table(regenerated, r
 
 def test_every_interval_the_interim_section_quotes_is_in_the_rerun_records_tables(tmp_path):
     """While the rerun is under way the README reads its records so far (``results/runs-next``, the
-    rescored ``results/robustness-rescored``) in its own section, over seeds 0-2, the seeds every row
+    robustness records ``results/robustness``, rescored on main's tree) in its own section, over seeds 0-2, the seeds every row
     has (seeds 3 and 4 land as the study goes on, and move a row's Δ when they do); each interval quoted
     there, like ``+5.35 [+4.16, +6.54]`` or a ratio's ``+0.059 [+0.029, +0.094]``, must be in their tables."""
     readme = (REPO / "README.md").read_text()
@@ -128,7 +130,7 @@ def test_every_interval_the_interim_section_quotes_is_in_the_rerun_records_table
         (runs / path.relative_to(landed)).parent.mkdir(parents=True, exist_ok=True)
         shutil.copy(path, runs / path.relative_to(landed))
     tables = render(build("compare", runs, "cpu"), "markdown")
-    tables += robustness.markdown(robustness.build(REPO / "results" / "robustness-rescored", "cpu", runs_dir=runs))
+    tables += robustness.markdown(robustness.build(REPO / "results" / "robustness", "cpu", runs_dir=runs))
     assert quoted and [q for q in quoted if q not in tables] == []
 
 
