@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import json
 import re
-import shutil
 from pathlib import Path
 
 import pytest
@@ -113,11 +112,12 @@ def test_every_interval_the_readme_quotes_is_in_a_committed_table(regenerated, r
     assert quoted and [q for q in quoted if q not in tables] == []
 
 
-def test_every_interval_the_interim_section_quotes_is_in_the_rerun_records_tables(tmp_path):
+def test_every_interval_the_interim_section_quotes_is_in_the_rerun_records_tables():
     """While the rerun is under way the README reads its records so far (``results/runs-next``, the
-    robustness records ``results/robustness``, rescored on main's tree) in its own section, over seeds 0-2, the seeds every row
-    has (seeds 3 and 4 land as the study goes on, and move a row's Δ when they do); each interval quoted
-    there, like ``+5.35 [+4.16, +6.54]`` or a ratio's ``+0.059 [+0.029, +0.094]``, must be in their tables."""
+    robustness records ``results/robustness``, rescored on main's tree) in its own section: Table I and
+    the per-weather table are complete (seeds 0-4; the plain-CE rows 0-2, as their study has), and each
+    interval quoted there, like ``+5.20 [+4.09, +6.26]`` or a ratio's ``+0.074 [+0.046, +0.100]``, must
+    be in their tables."""
     readme = (REPO / "README.md").read_text()
     if "### The rerun so far" not in readme:
         pytest.skip("no interim section: the rerun's records have replaced the study's")
@@ -125,10 +125,7 @@ def test_every_interval_the_interim_section_quotes_is_in_the_rerun_records_table
     quoted = quoted_intervals(readme[start : readme.index("\nThe old protocol's study", start)])
     from stfbench.tables import robustness
 
-    runs, landed = tmp_path / "runs", REPO / "results" / "runs-next"  # weather's differences are compare's
-    for path in landed.rglob("seed[012].json"):
-        (runs / path.relative_to(landed)).parent.mkdir(parents=True, exist_ok=True)
-        shutil.copy(path, runs / path.relative_to(landed))
+    runs = REPO / "results" / "runs-next"
     tables = render(build("compare", runs, "cpu"), "markdown")
     tables += robustness.markdown(robustness.build(REPO / "results" / "robustness", "cpu", runs_dir=runs))
     assert quoted and [q for q in quoted if q not in tables] == []
