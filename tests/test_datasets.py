@@ -252,3 +252,30 @@ def test_subset_keeps_every_array_aligned(rng):
     sub = scan.subset(keep)
     for name in ("points", "labels", "raw_labels", "ring", "instance"):
         np.testing.assert_array_equal(getattr(sub, name), getattr(scan, name)[keep])
+
+
+def test_points_with_bad_coordinates_are_counted_once_each(tmp_path):
+    """A point is non-finite when any of x, y, z is; it is far when its largest |coordinate| passes
+    MAX_RANGE_M and it is finite. NaN, infinity and a far value in one point count as one bad point."""
+    from stfbench.formats import MAX_RANGE_M, load_points
+
+    points = np.zeros((6, 4), np.float32)
+    points[0, 0] = np.nan
+    points[1, 2] = -np.inf
+    points[2, 1], points[2, 2] = np.nan, 2 * MAX_RANGE_M  # NaN wins: counted as not finite, not as far
+    points[3, 0] = -3 * MAX_RANGE_M
+    points[4, 2] = 1.5 * MAX_RANGE_M
+    points[5, 3] = np.nan  # intensity
+    path = tmp_path / "bad.bin"
+    points.tofile(path)
+    read, problems = load_points(path, 4)
+    assert read.shape == (6, 4)
+    assert problems == [
+        "3 points have NaN or infinite coordinates",
+        f"2 points have a coordinate beyond {MAX_RANGE_M:g} m from the sensor (up to {3 * MAX_RANGE_M:.3g} m): "
+        "corrupt coordinates?",
+        "NaN or infinite intensity",
+    ]
+    points[:] = 1.0
+    points.tofile(path)
+    assert load_points(path, 4)[1] == []

@@ -71,11 +71,14 @@ def load_points(path: Path, channels: int) -> tuple[np.ndarray | None, Problems]
     if data is None:
         return None, problems
     points = data.reshape(-1, channels)
-    finite = np.isfinite(points[:, :3])
+    # max(|x|, |y|, |z|) per point, column by column: NaN propagates through np.maximum, so a point's extent
+    # is finite exactly when its three coordinates are (a reduction along the 3-wide rows costs ~10x as much)
+    x, y, z = np.abs(points[:, 0]), np.abs(points[:, 1]), np.abs(points[:, 2])
+    extent = np.maximum(np.maximum(x, y), z)
+    finite = np.isfinite(extent)
     if not finite.all():
-        problems.append(f"{int((~finite.all(axis=1)).sum())} points have NaN or infinite coordinates")
-    extent = np.abs(points[:, :3]).max(axis=1)  # NaN compares false; infinities are reported above
-    far = (extent > MAX_RANGE_M) & finite.all(axis=1)
+        problems.append(f"{int((~finite).sum())} points have NaN or infinite coordinates")
+    far = (extent > MAX_RANGE_M) & finite  # infinities are reported above
     if far.any():
         farthest = float(extent[far].max())
         problems.append(f"{int(far.sum())} points have a coordinate beyond {MAX_RANGE_M:g} m from the sensor "
