@@ -141,11 +141,12 @@ def _benchmarks_section_and_report_rows() -> tuple[str, list[str]]:
 
 def test_the_readme_quotes_issue_5s_benchmark_figures_from_the_committed_bench_report():
     """The README's Benchmarks section states each of #5's figures (the adapter cues with their recall,
-    the lga step on two backbones and in parts, the inference); each must be the committed
-    ``results/bench.md``'s (so a new benchmark run cannot leave stale prose behind)."""
+    the lga step on two backbones and in parts, the inference) and #15's (the slowest method's step
+    against source_only's); each must be the committed ``results/bench.md``'s (so a new benchmark run
+    cannot leave stale prose behind)."""
     section, rows = _benchmarks_section_and_report_rows()
     report = [line for line in rows if any(word in line for word in ("cues", "interleaved", "inference"))]
-    assert len(report) == 11  # two cue rows, the step on two backbones, six parts, the inference
+    assert len(report) == 12  # two cue rows, the step on two backbones, six parts, every method's, the inference
     for line in report:
         ratio = re.search(r"\| (?:(?:NOT )?met: )?(\d+\.\d\d) x [\w]+ +\|$", line).group(1)
         assert f"{ratio} x" in section, line
