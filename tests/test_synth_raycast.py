@@ -198,3 +198,43 @@ def test_detection_rule_drops_dark_far_surfaces(rng):
     bright_hits = (raycast.sweep(bright, sensor, rng).raw == BUILDING).sum()
     assert 0.05 / 59.5**2 < P_MIN < 0.9 / 60.5**2  # the 5 % wall is below the threshold, the 90 % one above
     assert dark_hits == 0 and bright_hits > 1000
+
+
+def _one_window(prim, sensor) -> tuple[int, int, int, int]:
+    """One primitive's window as the ray caster computed it primitive by primitive, in Python floats."""
+    from stfbench import portable as pm
+
+    cols, el = sensor.directions.shape[1], sensor.elevations
+    step = 2 * np.pi / cols
+    cx, cy, radius, z0, z1 = prim.bounds()
+    dist = pm.hypot(cx, cy)
+    if dist <= radius + 0.2:
+        c0, c1 = 0, cols
+        near, far = 0.05, dist + radius
+    else:
+        phi = pm.arctan2(cy, cx) % (2 * np.pi)
+        half = pm.arcsin(min(1.0, radius / dist)) + 2 * step
+        c0, c1 = int(np.floor((phi - half) / step)), int(np.ceil((phi + half) / step)) + 1
+        near, far = dist - radius, dist + radius
+    top, bottom = z1 - sensor.mount_height, z0 - sensor.mount_height
+    el_hi = pm.arctan2(top, near if top > 0 else far) + raycast._MARGIN_EL
+    el_lo = pm.arctan2(bottom, near if bottom < 0 else far) - raycast._MARGIN_EL
+    return int(np.searchsorted(-el, -el_hi)), int(np.searchsorted(-el, -el_lo)), c0, c1
+
+
+@pytest.mark.parametrize("style, sensor", [("kitti", "hdl64e"), ("stf", "hdl64-s3d"), ("synlidar", "synlidar")])
+def test_the_windows_of_all_primitives_at_once_are_each_primitives_own(style, sensor):
+    """The culling windows are computed for all primitives in one array pass; they must be, to the
+    column, what the same formulas give one primitive at a time (a world's bytes depend on them),
+    including a cylinder around the sensor, one across the 0/360 seam and one wholly below it."""
+    sensor = get_sensor(sensor)
+    prims = [p for seed in range(3) for p in make_scene(np.random.default_rng(seed), style).prims]
+    prims += [
+        Cylinder(kind=POLE, rho=0.3, cx=0.1, cy=-0.1, r=0.3, z0=0.0, z1=3.0),  # the sensor stands in it
+        Box(kind=CAR, rho=0.4, cx=8.0, cy=-0.01, cz=0.8, hx=2.0, hy=0.9, hz=0.8, yaw=0.3),  # across the seam
+        Ellipsoid(kind=VEGETATION, rho=0.2, cx=-5.0, cy=2.0, cz=0.3, a=0.5, b=0.4, c=0.3),  # below the sensor
+    ]
+    scene = Scene("straight", prims)
+    got = list(zip(*raycast._windows(scene, sensor), strict=True))
+    assert got == [_one_window(p, sensor) for p in prims]
+    assert any(c0 < 0 for _, _, c0, _ in got) and any(c1 - c0 == sensor.directions.shape[1] for *_, c0, c1 in got)

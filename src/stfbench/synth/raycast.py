@@ -65,22 +65,7 @@ def cast(scene: Scene, sensor: Sensor, rng: np.random.Generator) -> Hits:
     depth[down:], cos[down:] = t, -dz
     kind[down:], rho[down:] = _paint_ground(scene, t * d[down:, :, 0], t * d[down:, :, 1])
 
-    step = 2 * np.pi / cols
-    for prim in scene.prims:
-        cx, cy, radius, z0, z1 = prim.bounds()
-        dist = pm.hypot(cx, cy)
-        if dist <= radius + 0.2:
-            c0, c1 = 0, cols
-            near, far = 0.05, dist + radius
-        else:
-            phi = pm.arctan2(cy, cx) % (2 * np.pi)
-            half = pm.arcsin(min(1.0, radius / dist)) + 2 * step
-            c0, c1 = int(np.floor((phi - half) / step)), int(np.ceil((phi + half) / step)) + 1
-            near, far = dist - radius, dist + radius
-        top, bottom = z1 - sensor.mount_height, z0 - sensor.mount_height
-        el_hi = pm.arctan2(top, near if top > 0 else far) + _MARGIN_EL
-        el_lo = pm.arctan2(bottom, near if bottom < 0 else far) - _MARGIN_EL
-        r0, r1 = int(np.searchsorted(-el, -el_hi)), int(np.searchsorted(-el, -el_lo))
+    for prim, r0, r1, c0, c1 in zip(scene.prims, *_windows(scene, sensor), strict=True):
         if r1 <= r0:
             continue
         # a window that crosses the 0/360 seam is gathered with an index array, others as a view
@@ -102,6 +87,32 @@ def cast(scene: Scene, sensor: Sensor, rng: np.random.Generator) -> Hits:
         instance[rr, cc] = prim.instance
         cos[rr, cc] = prim.incidence(origin, d[rr, cc], depth[rr, cc])
     return Hits(depth, kind, rho, cos, instance)
+
+
+def _windows(scene: Scene, sensor: Sensor) -> tuple[list[int], list[int], list[int], list[int]]:
+    """Each primitive's rows ``[r0, r1)`` and columns ``[c0, c1)`` (``c`` may pass the 0/360 seam) from its
+    bounding cylinder: the azimuth ``phi`` of its centre +- ``asin(radius / dist)`` and two columns, the
+    elevations of its top and bottom seen from its near or far side +- 0.6 degrees; all columns for a
+    cylinder within 0.2 m of the sensor. All primitives at once: the same float64 operations, element by
+    element, as one primitive at a time, so the same windows (``tests/test_synth_raycast.py`` compares)."""
+    cols = sensor.directions.shape[1]
+    step = 2 * np.pi / cols
+    cx, cy, radius, z0, z1 = np.array([p.bounds() for p in scene.prims], np.float64).reshape(-1, 5).T
+    dist = pm.hypot(cx, cy)
+    around = dist <= radius + 0.2
+    with np.errstate(divide="ignore", invalid="ignore"):
+        phi = pm.arctan2(cy, cx) % (2 * np.pi)
+        half = pm.arcsin(np.minimum(1.0, np.where(around, 0.0, radius / dist))) + 2 * step
+    c0 = np.where(around, 0, np.floor((phi - half) / step)).astype(np.int64)
+    c1 = np.where(around, cols, np.ceil((phi + half) / step) + 1).astype(np.int64)
+    near = np.where(around, 0.05, dist - radius)
+    far = dist + radius
+    top, bottom = z1 - sensor.mount_height, z0 - sensor.mount_height
+    el_hi = pm.arctan2(top, np.where(top > 0, near, far)) + _MARGIN_EL
+    el_lo = pm.arctan2(bottom, np.where(bottom < 0, near, far)) - _MARGIN_EL
+    el = sensor.elevations
+    r0, r1 = np.searchsorted(-el, -el_hi), np.searchsorted(-el, -el_lo)
+    return r0.tolist(), r1.tolist(), c0.tolist(), c1.tolist()
 
 
 def _foliage(t: np.ndarray, prim, rng: np.random.Generator) -> np.ndarray:
