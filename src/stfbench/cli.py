@@ -622,6 +622,23 @@ def _bench_report(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cache(args: argparse.Namespace) -> int:
+    from . import cache
+    from .paths import cache_root
+
+    root = cache_root()
+    if args.prune:
+        pruned = cache.prune(root, args.idle, said=print)
+        freed = sum(e.size for e in pruned.removed)
+        print(f"removed {len(pruned.removed)} entries ({cache.human(freed)}) and the digests of "
+              f"{pruned.digests_dropped} files that are gone from {root}")  # fmt: skip
+        for e, why in pruned.kept:
+            print(f"kept {e.name} ({e.state}, {cache.human(e.size)}): {why}")
+        return 0
+    print(cache.render(cache.entries(root), root))
+    return 0
+
+
 def _methods(args: argparse.Namespace) -> int:
     from tabulate import tabulate
 
@@ -916,6 +933,17 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--out", default="results/bench.md")
     bench.set_defaults(func=_bench_report)
 
+    cache = commands.add_parser("cache", help="list the cached synthetic and corrupted trees; --prune the stale",
+                                description="List what the stfbench cache holds (synthetic twins, corrupted trees, "
+                                "file digests), each as current (this version opens it), in use, stale (another "
+                                "version's code wrote it) or incomplete. While a run of another stfbench version "
+                                "shares the cache, keep the default --idle: its trees look stale here.")  # fmt: skip
+    cache.add_argument("--prune", action="store_true",
+                       help="remove the stale and incomplete entries not in use and idle for --idle hours")  # fmt: skip
+    cache.add_argument("--idle", type=float, default=48.0, metavar="HOURS",
+                       help="prune only entries last used more than this long ago (default 48: access times "
+                       "move once a day under relatime)")  # fmt: skip
+    cache.set_defaults(func=_cache)
     commands.add_parser("methods", help="list the registered methods and their parameters").set_defaults(func=_methods)
     commands.add_parser("backbones", help="list the backbones and their parameters").set_defaults(func=_backbones)
     commands.add_parser("presets", help="list the schedules").set_defaults(func=_presets)

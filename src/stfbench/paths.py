@@ -62,12 +62,22 @@ def say_generating(what: str, where: Path) -> None:
 def cache_lock(name: str) -> Iterator[None]:
     """Hold ``<cache>/.<name>.lock`` exclusively, waiting for a process that holds it: processes that make
     the same cached thing at once (the ranks of ``torchrun``, two commands started together) make it one
-    after the other, and the later one finds it made. ``flock`` locks vanish with their process."""
+    after the other, and the later one finds it made. ``flock`` locks vanish with their process. A lock
+    file unlinked by its holder as it let go (``stfbench cache --prune`` removing a stale tree) is taken
+    again from a fresh file, so two processes never hold the same name at once."""
     root = cache_root()
     root.mkdir(parents=True, exist_ok=True)
-    with open(root / f".{name}.lock", "a") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)
-        yield  # released when the file closes
+    path = root / f".{name}.lock"
+    while True:
+        with open(path, "a") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)
+            try:
+                same = os.stat(path).st_ino == os.fstat(lock.fileno()).st_ino
+            except FileNotFoundError:
+                same = False
+            if same:
+                yield  # released when the file closes
+                return
 
 
 def numba_cache_dir(package: Path) -> str | None:

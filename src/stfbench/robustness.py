@@ -123,19 +123,31 @@ def default_tree(preset: str, seed: int = 0, progress=None) -> CorruptedTree:
     """The corrupted tree of the synthetic KITTI-like source's held-out scans of ``preset``, every
     corruption at every severity, written once to the cache (keyed by the scans' and the code's digests;
     a second process writing it meanwhile is told so)."""
-    from .corruptions import MANIFEST, code_digest
+    from .corruptions import MANIFEST
+    from .engine.data import stamp_used
     from .paths import cache_root, say_generating
     from .records import RecordLock
 
     scans = clean_scans("synthetic-kitti", preset, None, progress)
-    key = hashlib.sha256(f"{scans.fingerprint()}:{seed}:{code_digest()}".encode()).hexdigest()[:16]
-    root = cache_root() / f"synthetic-kitti-c-{key}"
+    root = cache_root() / default_tree_folder(scans.fingerprint(), seed)
     with RecordLock(root):
         if not (root / MANIFEST).is_file():
             say_generating(f"the corrupted tree of {len(scans)} held-out scans ({preset})", root)
             write_tree(scans, root, seed, source="synthetic-kitti", name=DEFAULT_TREE, force=True,
                        progress=progress)  # fmt: skip
+        else:
+            stamp_used(root)
     return open_tree(root)
+
+
+def default_tree_folder(fingerprint: str, seed: int = 0) -> str:
+    """The cache folder of the default tree of the clean scans with this fingerprint, as this code writes
+    it: ``synthetic-kitti-c-<key>``, the key the first 16 hex digits of SHA-256 over the fingerprint, the
+    seed and the corruption code's digest."""
+    from .corruptions import code_digest
+
+    key = hashlib.sha256(f"{fingerprint}:{seed}:{code_digest()}".encode()).hexdigest()[:16]
+    return f"{DEFAULT_TREE}-{key}"
 
 
 @dataclass(frozen=True)
@@ -590,7 +602,7 @@ class Scorer:
 
 __all__ = [
     "Said", "Scorer",
-    "DEFAULT_TREE", "Job", "clean_scans", "corruption_errors", "default_tree", "evaluate_run", "level_miou",
-    "load_robustness", "mce", "mrr", "paired_differences", "plan", "read_robustness", "require_checkpoints",
-    "resilience_rates", "robustness_path", "run_all", "tree_digest", "tree_name", "unscored",
+    "DEFAULT_TREE", "Job", "clean_scans", "corruption_errors", "default_tree", "default_tree_folder", "evaluate_run",
+    "level_miou", "load_robustness", "mce", "mrr", "paired_differences", "plan", "read_robustness",
+    "require_checkpoints", "resilience_rates", "robustness_path", "run_all", "tree_digest", "tree_name", "unscored",
 ]  # fmt: skip

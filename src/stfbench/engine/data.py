@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -94,15 +95,35 @@ def _generator_digest() -> str:
     return _GENERATOR_DIGESTS[key]
 
 
-def synthetic_tree(dataset: type[LidarDataset], counts: Mapping[str, int], progress=None) -> tuple[Path, str]:
-    """The cached synthetic twin of ``dataset`` with ``counts[split]`` scans per split (generated if
-    missing), and its key."""
+def synthetic_key(dataset: type[LidarDataset], counts: Mapping[str, int]) -> str:
+    """The key of the synthetic twin of ``dataset`` with ``counts[split]`` scans per split (seed 0), as this
+    code writes it: the first 16 hex digits of SHA-256 over the format, the counts and
+    :func:`_generator_digest`. The twin lives at ``<cache>/<format>-<key>``."""
     counts = {split: int(n) for split, n in sorted(counts.items()) if n}
-    key = hashlib.sha256(
+    return hashlib.sha256(
         json.dumps([dataset.format, counts, 0, _generator_digest()], sort_keys=True).encode()
     ).hexdigest()[:16]
+
+
+def stamp_used(tree: Path) -> None:
+    """Set the modification time of a cached tree's folder to now, as it is opened: ``stfbench cache``
+    reads it as the tree's last use (the files' access times alone lag by up to a day under ``relatime``
+    and never move under ``noatime``). Nothing reads a folder's own times otherwise; a cache that cannot
+    be written is not stamped."""
+    try:
+        os.utime(tree)
+    except OSError:
+        pass
+
+
+def synthetic_tree(dataset: type[LidarDataset], counts: Mapping[str, int], progress=None) -> tuple[Path, str]:
+    """The cached synthetic twin of ``dataset`` with ``counts[split]`` scans per split (generated if
+    missing), and its key (:func:`synthetic_key`)."""
+    counts = {split: int(n) for split, n in sorted(counts.items()) if n}
+    key = synthetic_key(dataset, counts)
     out = cache_root() / f"{dataset.format}-{key}"
     if (out / ".complete").is_file():
+        stamp_used(out)
         return out, key
     with cache_lock(out.name):  # another process making the same tree finishes it first
         if not (out / ".complete").is_file():
