@@ -27,6 +27,16 @@ def pytest_configure(config: pytest.Config) -> None:
         torch.set_num_threads(max(1, (os.cpu_count() or 1) // workers))
 
 
+@pytest.fixture(autouse=True)
+def _let_go_of_cached_trees():
+    """Each run holds a lock file open per cached tree it reads, for the life of its process; a test's
+    runs end with the test (tests use many temporary caches, and a worker process runs hundreds)."""
+    yield
+    from stfbench.paths import release_reading
+
+    release_reading()
+
+
 def _shared(rel: str) -> Path:
     path = SHARED / rel
     if not path.exists():

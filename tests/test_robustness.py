@@ -145,12 +145,12 @@ def test_the_cache_names_the_default_tree_current_until_the_corruption_code_chan
     from stfbench import cache, corruptions
 
     root, _ = study
-    found = {e.name: e for e in cache.entries(root / "cache")}
+    found = {e.name: e for e in cache.entries()}
     (tree,) = [e for e in found.values() if e.kind == "corrupted tree"]
     assert tree.name.startswith("synthetic-kitti-c-") and tree.state == "current"
     assert {e.state for e in found.values()} == {"current"}  # the twins the runs read, the digests
     monkeypatch.setattr(corruptions, "code_digest", lambda: "mended corruptions")
-    assert {e.name: e.state for e in cache.entries(root / "cache")}[tree.name] == "stale"
+    assert {e.name: e.state for e in cache.entries()}[tree.name] == "stale"
 
 
 def test_robustness_evaluates_the_saved_models_and_writes_the_table_and_heat_map(study, capsys):

@@ -628,14 +628,14 @@ def _cache(args: argparse.Namespace) -> int:
 
     root = cache_root()
     if args.prune:
-        pruned = cache.prune(root, args.idle, said=print)
+        pruned = cache.prune(args.idle, said=print)
         freed = sum(e.size for e in pruned.removed)
         print(f"removed {len(pruned.removed)} entries ({cache.human(freed)}) and the digests of "
               f"{pruned.digests_dropped} files that are gone from {root}")  # fmt: skip
         for e, why in pruned.kept:
             print(f"kept {e.name} ({e.state}, {cache.human(e.size)}): {why}")
         return 0
-    print(cache.render(cache.entries(root), root))
+    print(cache.render(cache.entries(), root))
     return 0
 
 

@@ -17,6 +17,7 @@ import tempfile
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
+from typing import IO
 
 CHECKPOINTS = Path(".stfbench/checkpoints")  # the default checkpoint folder, below the working directory
 
@@ -62,22 +63,65 @@ def say_generating(what: str, where: Path) -> None:
 def cache_lock(name: str) -> Iterator[None]:
     """Hold ``<cache>/.<name>.lock`` exclusively, waiting for a process that holds it: processes that make
     the same cached thing at once (the ranks of ``torchrun``, two commands started together) make it one
-    after the other, and the later one finds it made. ``flock`` locks vanish with their process. A lock
-    file unlinked by its holder as it let go (``stfbench cache --prune`` removing a stale tree) is taken
-    again from a fresh file, so two processes never hold the same name at once."""
-    root = cache_root()
-    root.mkdir(parents=True, exist_ok=True)
-    path = root / f".{name}.lock"
+    after the other, and the later one finds it made. ``flock`` locks vanish with their process."""
+    lock = _take(cache_root() / f".{name}.lock", fcntl.LOCK_EX)
+    try:
+        yield
+    finally:
+        lock.close()
+
+
+def _take(path: Path, how: int) -> IO:
+    """The open lock file ``path``, locked ``how`` (waiting). A file unlinked while this waited on it is
+    taken again from a fresh one, so two processes never hold one name exclusively."""
+    path.parent.mkdir(parents=True, exist_ok=True)
     while True:
-        with open(path, "a") as lock:
-            fcntl.flock(lock, fcntl.LOCK_EX)
-            try:
-                same = os.stat(path).st_ino == os.fstat(lock.fileno()).st_ino
-            except FileNotFoundError:
-                same = False
-            if same:
-                yield  # released when the file closes
+        lock = open(path, "a")
+        fcntl.flock(lock, how)
+        try:
+            if os.stat(path).st_ino == os.fstat(lock.fileno()).st_ino:
+                return lock
+        except FileNotFoundError:
+            pass
+        lock.close()
+
+
+def readers_lock(name: str) -> Path:
+    """``<cache>/.<name>.readers``: held shared by every process that reads the cached tree ``name``
+    (:func:`hold_for_reading`), exclusively by ``stfbench cache --prune`` as it removes it. Apart from
+    the writers' ``.<name>.lock``, so that making a tree never waits for a process reading another copy."""
+    return cache_root() / f".{name}.readers"
+
+
+_READING: dict[Path, IO] = {}  # readers' lock -> the open file by which this process holds it shared
+
+
+def hold_for_reading(name: str) -> None:
+    """Hold :func:`readers_lock` of ``name`` shared until the process ends (or :func:`release_reading`),
+    as a run reads the cached tree ``name``: ``stfbench cache --prune``, of this version or a later one,
+    then sees the tree in use however long the run reads it. Waits while a prune removes the tree: the
+    caller checks afterwards that it is still there."""
+    path = readers_lock(name)
+    held = _READING.get(path)
+    if held is not None:
+        try:
+            if os.stat(path).st_ino == os.fstat(held.fileno()).st_ino:
                 return
+        except FileNotFoundError:
+            pass
+        held.close()  # its file was deleted by hand: hold the one under the name
+    try:
+        _READING[path] = _take(path, fcntl.LOCK_SH)
+    except OSError:
+        _READING.pop(path, None)  # a read-only cache: nothing can prune it from here either
+
+
+def release_reading(name: str | None = None) -> None:
+    """Let go of this process's read hold on ``name`` in the cache (on every tree of every cache: None)."""
+    for held in [readers_lock(name)] if name is not None else list(_READING):
+        lock = _READING.pop(held, None)
+        if lock is not None:
+            lock.close()
 
 
 def numba_cache_dir(package: Path) -> str | None:

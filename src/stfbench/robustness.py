@@ -122,22 +122,24 @@ def clean_scans(source: str, preset_name: str, scans: int | None = None, progres
 def default_tree(preset: str, seed: int = 0, progress=None) -> CorruptedTree:
     """The corrupted tree of the synthetic KITTI-like source's held-out scans of ``preset``, every
     corruption at every severity, written once to the cache (keyed by the scans' and the code's digests;
-    a second process writing it meanwhile is told so)."""
+    a second process that wants it meanwhile waits for the first to write it)."""
     from .corruptions import MANIFEST
     from .engine.data import stamp_used
-    from .paths import cache_root, say_generating
-    from .records import RecordLock
+    from .paths import cache_lock, cache_root, hold_for_reading, say_generating
 
     scans = clean_scans("synthetic-kitti", preset, None, progress)
     root = cache_root() / default_tree_folder(scans.fingerprint(), seed)
-    with RecordLock(root):
-        if not (root / MANIFEST).is_file():
-            say_generating(f"the corrupted tree of {len(scans)} held-out scans ({preset})", root)
-            write_tree(scans, root, seed, source="synthetic-kitti", name=DEFAULT_TREE, force=True,
-                       progress=progress)  # fmt: skip
-        else:
-            stamp_used(root)
-    return open_tree(root)
+    while True:
+        if (root / MANIFEST).is_file():
+            hold_for_reading(root.name)  # as synthetic_tree: no prune removes it while this process reads it
+            if (root / MANIFEST).is_file():
+                stamp_used(root)
+                return open_tree(root)
+        with cache_lock(root.name):  # another process writing it meanwhile finishes it first
+            if not (root / MANIFEST).is_file():
+                say_generating(f"the corrupted tree of {len(scans)} held-out scans ({preset})", root)
+                write_tree(scans, root, seed, source="synthetic-kitti", name=DEFAULT_TREE, force=True,
+                           progress=progress)  # fmt: skip
 
 
 def default_tree_folder(fingerprint: str, seed: int = 0) -> str:

@@ -24,7 +24,7 @@ import numpy as np
 
 from ..datasets import DATASETS, LidarDataset
 from ..errors import StfbenchError
-from ..paths import cache_lock, cache_root, say_generating
+from ..paths import cache_lock, cache_root, hold_for_reading, say_generating
 from ..scan import Scan
 from .digests import PACKAGE, code_digest, fingerprint
 from .guard import GuardedTarget
@@ -122,16 +122,18 @@ def synthetic_tree(dataset: type[LidarDataset], counts: Mapping[str, int], progr
     counts = {split: int(n) for split, n in sorted(counts.items()) if n}
     key = synthetic_key(dataset, counts)
     out = cache_root() / f"{dataset.format}-{key}"
-    if (out / ".complete").is_file():
-        stamp_used(out)
-        return out, key
-    with cache_lock(out.name):  # another process making the same tree finishes it first
-        if not (out / ".complete").is_file():
-            splits = ", ".join(f"{split}: {n} scans" for split, n in counts.items())
-            say_generating(f"the synthetic {dataset.format} twin ({splits})", out)
-            dataset.write_synthetic(out, counts, progress)
-            (out / ".complete").write_text(key)
-    return out, key
+    while True:
+        if (out / ".complete").is_file():
+            hold_for_reading(out.name)  # no prune removes it while this process reads it
+            if (out / ".complete").is_file():  # not removed while the hold waited
+                stamp_used(out)
+                return out, key
+        with cache_lock(out.name):  # another process making the same tree finishes it first
+            if not (out / ".complete").is_file():
+                splits = ", ".join(f"{split}: {n} scans" for split, n in counts.items())
+                say_generating(f"the synthetic {dataset.format} twin ({splits})", out)
+                dataset.write_synthetic(out, counts, progress)
+                (out / ".complete").write_text(key)
 
 
 def _spread(n_available: int, wanted: int | None) -> list[int]:
