@@ -671,6 +671,24 @@ def test_runs_finishing_together_keep_each_others_cached_digests(tmp_path, monke
         assert set(later.entries) == {str(f.resolve()) for f in files}
 
 
+@pytest.mark.parametrize("kept", ["[]", '{"%s": 7}', '{"%s": [1, 2]}', "{not json"])
+def test_a_damaged_digest_cache_costs_a_rehash_never_a_crash(tmp_path, monkeypatch, kept):
+    """digests.json is only a cache: whatever it holds, a file's digest is its SHA-256 and the file is
+    written back as an object of good entries."""
+    import hashlib
+
+    import stfbench.engine.digests as digests
+
+    monkeypatch.setenv("STFBENCH_CACHE", str(tmp_path / "cache"))
+    scan = tmp_path / "scan.bin"
+    scan.write_bytes(b"points")
+    (tmp_path / "cache").mkdir()
+    (tmp_path / "cache" / "digests.json").write_text(kept.replace("%s", str(scan.resolve())))
+    with digests._DigestCache() as cache:
+        assert cache.digest(scan) == hashlib.sha256(b"points").hexdigest()
+    assert json.loads((tmp_path / "cache" / "digests.json").read_text())[str(scan.resolve())][4] == cache.digest(scan)
+
+
 def test_two_processes_wanting_the_same_synthetic_tree_make_it_once_and_say_so_once(tmp_path, monkeypatch, capsys):
     """The second (a torchrun rank, a command started beside) waits for the first, then finds it made.
     Making it is said on stderr (a log off a terminal, where the bars are hidden, says what takes minutes)."""

@@ -102,10 +102,7 @@ class _DigestCache:
         self.new: dict[str, list] = {}
 
     def __enter__(self) -> _DigestCache:
-        try:
-            self.entries = json.loads(self.path.read_text())
-        except (OSError, ValueError):
-            self.entries = {}
+        self.entries = _read(self.path)
         return self
 
     def __exit__(self, *exc) -> None:
@@ -115,11 +112,7 @@ class _DigestCache:
 
         try:
             with cache_lock(self.path.name):
-                try:
-                    entries = json.loads(self.path.read_text())
-                except (OSError, ValueError):
-                    entries = {}
-                write_bytes_atomic(self.path, json.dumps({**entries, **self.new}).encode())
+                write_bytes_atomic(self.path, json.dumps({**_read(self.path), **self.new}).encode())
         except (OSError, StfbenchError):
             pass  # a cache that cannot be written costs time, not correctness
 
@@ -131,7 +124,7 @@ class _DigestCache:
             key = [st.st_size, st.st_ino, st.st_mtime_ns, st.st_ctime_ns]
             name = str(path.resolve())
             cached = self.entries.get(name)
-            if cached is not None and cached[:4] == key:
+            if isinstance(cached, list) and len(cached) == 5 and cached[:4] == key and isinstance(cached[4], str):
                 return cached[4]
             with open(path, "rb") as f:
                 value = _sha256(f)
@@ -141,6 +134,16 @@ class _DigestCache:
             raise DataError(path, f"cannot read: {err.strerror or err}") from None
         self.entries[name] = self.new[name] = [*key, value]
         return value
+
+
+def _read(path: Path) -> dict[str, list]:
+    """The digests kept at ``path``; none where it is missing, unreadable or not a JSON object (a cache:
+    a damaged one costs a re-hash, and the next run rewrites it)."""
+    try:
+        entries = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return {}
+    return entries if isinstance(entries, dict) else {}
 
 
 def _sha256(f) -> str:
