@@ -324,13 +324,15 @@ def _try_lock(path: Path) -> int | None:
             raise StfbenchError(f"{path}: cannot take the lock ({err.strerror or err})") from None
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(fd)
+            return None
+        try:
             if os.stat(path).st_ino == os.fstat(fd).st_ino:
                 return fd
-        except (BlockingIOError, FileNotFoundError) as err:
-            if isinstance(err, BlockingIOError):
-                os.close(fd)
-                return None
-        os.close(fd)
+        except FileNotFoundError:
+            pass
+        os.close(fd)  # unlinked meanwhile: lock the file under the name
 
 
 def _remove(root: Path, name: str, idle_hours: float, now: float) -> str | None:
