@@ -210,6 +210,22 @@ def _foreign(w: World) -> Path:
     return out
 
 
+def _full(w: World) -> Path:
+    """A folder that holds someone's file."""
+    (w.tmp / "full").mkdir(exist_ok=True)
+    (w.tmp / "full" / "notes.txt").write_text("mine")
+    return w.tmp / "full"
+
+
+def _no_scan_read(m) -> None:
+    """Make reading (or generating) the scans to corrupt fail the test: the case must be refused first."""
+
+    def read(*args, **kwargs):
+        raise AssertionError("the scans were read before OUT was checked")
+
+    m.setattr("stfbench.robustness.clean_scans", read)
+
+
 def _scan(w: World) -> str:
     return str(_first(w.stf / "val" / "velodyne", "*.bin"))
 
@@ -406,6 +422,12 @@ CASES = [
     C("table --runs is a file", lambda w, m: ["table", "compare", "--runs", str(w.record)], 2, "--runs", "is a file, not a folder"),
     C("regress of a file", lambda w, m: ["regress", str(w.record)], 2, "records", "is a file, not a folder"),
     C("corrupt of a missing ROOT", lambda w, m: ["corrupt", str(w.tmp / "none"), str(w.tmp / "out")], 2, "ROOT", "no such dataset folder"),
+    C("corrupt into a folder that holds files, before any scan is read", lambda w, m: (_no_scan_read(m), ["corrupt", str(_full(w))])[1], 2, "full", "folder is not empty"),
+    C("corrupt into a file, before any scan is read", lambda w, m: (_no_scan_read(m), ["corrupt", str(w.kitti), str(w.record)])[1], 2, "seed0.json", "exists and is not a folder"),
+    C("viz of a folder", lambda w, m: ["viz", str(w.tmp), "--out", str(w.tmp / "v.png")], 2, "a folder, not a scan file"),
+    C("table robustness of a tree that is not there", lambda w, m: ["table", "robustness", "--preset", "tiny", "--runs", str(w.runs), "--tree", str(w.tmp / "none")], 2, "none", "no such corrupted tree's folder"),
+    C("table robustness over a --runs that is not there", lambda w, m: ["table", "robustness", "--preset", "tiny", "--runs", str(w.tmp / "none")], 2, "--runs", "no such folder of run records"),
+    C("cache --idle nan", lambda w, m: ["cache", "--idle", "nan"], 2, "--idle", "not a finite number of hours"),
     C("a plug-in path that is a folder", lambda w, m: (m.setenv("STFBENCH_PLUGINS", str(w.tmp)), ["methods"])[1], 2, "STFBENCH_PLUGINS", "not a .py file"),
     C("a table over no records names the command that makes them", lambda w, m: ["table", "ablation", "--runs", str(w.tmp), "--preset", "tiny"], 2, "stfbench study ablation --preset tiny --runs "),
 ]  # fmt: skip

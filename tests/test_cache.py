@@ -15,6 +15,7 @@ from stfbench import cache
 from stfbench.cli import main
 from stfbench.datasets import SemanticKITTI
 from stfbench.engine import data
+from stfbench.errors import StfbenchError
 from stfbench.paths import cache_lock, release_reading
 
 COUNTS = {"train": 1, "val": 1}
@@ -134,11 +135,16 @@ def test_the_cache_command_lists_the_entries_and_refuses_negative_idle_hours(roo
     _twin_of_another_version(monkeypatch)
     assert main(["cache"]) == 0
     out = capsys.readouterr().out
-    assert "semantickitti twin" in out and "stale" in out and "stfbench cache --prune" in out
-    assert main(["cache", "--prune", "--idle", "-1"]) == 2
-    assert "--idle -1: hours must be 0 or more" in capsys.readouterr().err
-    assert main(["cache", "--prune", "--idle", "nan"]) == 2  # else no entry would ever be too recent
-    assert "--idle nan: hours must be 0 or more" in capsys.readouterr().err
+    assert "semantickitti twin" in out and "stale" in out
+    assert "1 stale or incomplete entries not in use hold" in out and "0 of them (0 B) idle for 48 h or more" in out
+    assert main(["cache", "--idle", "0"]) == 0  # the listing counts what --prune --idle 0 would remove
+    assert "1 of them" in capsys.readouterr().out
+    for bad in ("-1", "nan", "inf"):  # nan: no entry would ever be too recent
+        with pytest.raises(SystemExit) as refused:
+            main(["cache", "--prune", "--idle", bad])
+        assert refused.value.code == 2 and f"--idle: {bad} is not a finite number of hours" in capsys.readouterr().err
+    with pytest.raises(StfbenchError, match="--idle nan: hours must be 0 or more"):
+        cache.prune(idle_hours=float("nan"))
 
 
 def test_an_empty_cache_says_so(root, capsys):

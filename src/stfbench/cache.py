@@ -401,8 +401,9 @@ def _ago(hours: float) -> str:
     return f"{hours:.1f} h ago" if hours < 48 else f"{hours / 24:.1f} d ago"
 
 
-def render(found: Sequence[Entry], root: Path, now: float | None = None) -> str:
-    """The listing ``stfbench cache`` prints: one row per entry, and what ``--prune`` would free."""
+def render(found: Sequence[Entry], root: Path, idle_hours: float = IDLE_HOURS, now: float | None = None) -> str:
+    """The listing ``stfbench cache`` prints: one row per entry, and what ``--prune --idle idle_hours``
+    would free."""
     from tabulate import tabulate
 
     now = time.time() if now is None else now
@@ -416,10 +417,12 @@ def render(found: Sequence[Entry], root: Path, now: float | None = None) -> str:
     table = tabulate(rows, headers=("name", "kind", "size", "state", "last used", "note"), tablefmt="github")
     lines = [f"cache {root}: {human(total)} in {len(found)} entries", "", table, ""]
     if removable:
-        freed = human(sum(e.size for e in removable))
-        lines.append(f"{len(removable)} stale or incomplete entries not in use hold {freed}: "
-                     f"`stfbench cache --prune` removes those idle for more than {IDLE_HOURS:g} h "
-                     "(--idle HOURS to change)")  # fmt: skip
+        idle = [e for e in removable if e.idle_hours(now) >= idle_hours]
+        held, freed = human(sum(e.size for e in removable)), human(sum(e.size for e in idle))
+        flag = "" if idle_hours == IDLE_HOURS else f" --idle {idle_hours:g}"
+        lines.append(f"{len(removable)} stale or incomplete entries not in use hold {held}; {len(idle)} of "
+                     f"them ({freed}) idle for {idle_hours:g} h or more, which `stfbench cache --prune{flag}` "
+                     "removes")  # fmt: skip
     if len(stale) > len(removable):
         lines.append(f"{len(stale) - len(removable)} stale or incomplete entries are in use: --prune keeps them")
     if not stale:

@@ -54,6 +54,20 @@ def DISTANCE(text: str) -> float:  # noqa: N802 (an argparse type, named as the 
 DISTANCE.__name__ = "number > 0"
 
 
+def HOURS(text: str) -> float:  # noqa: N802 (an argparse type, named as the others)
+    """An argparse type: a finite number of hours, 0 or more."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number of hours, got {text!r}") from None
+    if not math.isfinite(value) or value < 0:
+        raise argparse.ArgumentTypeError(f"{text} is not a finite number of hours, 0 or more")
+    return value
+
+
+HOURS.__name__ = "hours >= 0"
+
+
 def FOLDER(text: str) -> str:  # noqa: N802 (an argparse type, named as the others)
     """An argparse type: a folder's path, refused at once where a file stands there."""
     from pathlib import Path
@@ -142,7 +156,7 @@ def _viz(args: argparse.Namespace) -> int:
 
     scan_path = Path(args.scan)
     if not scan_path.is_file():
-        raise StfbenchError(f"{scan_path}: no such scan file")
+        raise StfbenchError(f"{scan_path}: {'a folder, not a' if scan_path.is_dir() else 'no such'} scan file")
     fmt = args.format or guess_format(scan_path)
     labels = Path(args.labels) if args.labels else scan_path.parent.parent / "labels" / f"{scan_path.stem}.label"
     if args.labels and not labels.is_file():
@@ -425,7 +439,7 @@ def _qualitative(args: argparse.Namespace) -> int:
 def _corrupt(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from .corruptions import CORRUPTIONS, write_tree
+    from .corruptions import CORRUPTIONS, check_out, write_tree
     from .robustness import clean_scans
 
     if len(args.paths) > 2:
@@ -441,6 +455,7 @@ def _corrupt(args: argparse.Namespace) -> int:
     names = None if args.corruptions is None else [c.strip() for c in args.corruptions.split(",") if c.strip()]
     for name in names or []:
         CORRUPTIONS.get(name)  # an unknown name is one line naming the valid ones, before any scan is read
+    check_out(out, args.force)  # a folder in the way is said before the scans are read (or generated: minutes)
     scans = clean_scans(source, args.preset, args.scans, _progress("data"))
     out = write_tree(scans, out, args.seed, corruptions=names, severities=args.severities, source=source,
                      force=args.force, progress=_progress("corrupt"))  # fmt: skip
@@ -525,6 +540,8 @@ def _table(args: argparse.Namespace) -> int:
     if args.name == "robustness":
         from .tables import robustness as table
 
+        if not Path(args.runs).is_dir():  # the run records each row's target mIoU is paired with
+            raise StfbenchError(f"--runs {args.runs}: no such folder of run records")
         tree = args.tree or "synthetic-kitti-c"
         if "/" in tree or Path(tree).is_dir():  # a tree's folder, as `stfbench robustness --tree` takes it
             from .corruptions import open_tree
@@ -635,7 +652,7 @@ def _cache(args: argparse.Namespace) -> int:
         for e, why in pruned.kept:
             print(f"kept {e.name} ({e.state}, {cache.human(e.size)}): {why}")
         return 0
-    print(cache.render(cache.entries(), root))
+    print(cache.render(cache.entries(), root, args.idle))
     return 0
 
 
@@ -940,9 +957,9 @@ def build_parser() -> argparse.ArgumentParser:
                                 "shares the cache, keep the default --idle: its trees look stale here.")  # fmt: skip
     cache.add_argument("--prune", action="store_true",
                        help="remove the stale and incomplete entries not in use and idle for --idle hours")  # fmt: skip
-    cache.add_argument("--idle", type=float, default=48.0, metavar="HOURS",
+    cache.add_argument("--idle", type=HOURS, default=48.0, metavar="HOURS",
                        help="prune only entries last used more than this long ago (default 48: access times "
-                       "move once a day under relatime)")  # fmt: skip
+                       "move once a day under relatime); the listing counts them")  # fmt: skip
     cache.set_defaults(func=_cache)
     commands.add_parser("methods", help="list the registered methods and their parameters").set_defaults(func=_methods)
     commands.add_parser("backbones", help="list the backbones and their parameters").set_defaults(func=_backbones)

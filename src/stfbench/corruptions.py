@@ -313,6 +313,14 @@ def _names(corruptions: Sequence[str] | None, severities: Sequence[str]) -> list
     return names
 
 
+def check_out(out: str | Path, force: bool = False) -> Path:
+    """``out`` as a folder :func:`write_tree` may write (empty, new, or with ``force`` a corrupted tree),
+    or an error naming it: for a command to say before it reads the scans."""
+    from .formats import AtomicTree
+
+    return AtomicTree.check(out, force, MANIFEST)
+
+
 def write_tree(
     scans: Sequence[Scan], out: str | Path, seed: int = 0, *, corruptions: Sequence[str] | None = None,
     severities: Sequence[str] = SEVERITIES, source: str = "", name: str | None = None,
@@ -397,6 +405,8 @@ def open_tree(root: str | Path) -> CorruptedTree:
     """The corrupted tree at ``root``; an error naming the file where it is not one."""
     root = Path(root)
     path = root / MANIFEST
+    if not root.is_dir():
+        raise StfbenchError(f"{root}: {'a file, not a' if root.exists() else 'no such'} corrupted tree's folder")
     if not path.is_file():
         raise StfbenchError(f"{root}: not a corrupted tree (no {MANIFEST}); write one with `stfbench corrupt`")
     try:

@@ -209,22 +209,31 @@ class AtomicTree:
     def __init__(self, out: str | Path, force: bool, owner: str):
         from .errors import StfbenchError
 
-        self.out = Path(out)
-        if self.out.exists() and not self.out.is_dir():
-            raise StfbenchError(f"{self.out}: exists and is not a folder")
-        if self.out.is_dir() and any(self.out.iterdir()):
-            if not force:
-                raise StfbenchError(f"{self.out}: folder is not empty (pass --force to replace it)")
-            if not (self.out / owner).is_file():
-                raise StfbenchError(
-                    f"{self.out}: holds files but is not a tree this command wrote (no {owner}); refusing to replace "
-                    "it even with --force: give an empty or new folder"
-                )
+        self.out = self.check(out, force, owner)
         try:
             self.out.parent.mkdir(parents=True, exist_ok=True)
             self.tmp = Path(tempfile.mkdtemp(prefix=f".{self.out.name}.", suffix=".partial", dir=self.out.parent))
         except OSError as err:
             raise StfbenchError(f"{self.out}: cannot write here ({err.strerror})") from None
+
+    @staticmethod
+    def check(out: str | Path, force: bool, owner: str) -> Path:
+        """``out`` as a folder the tree may be written to (the class docstring's rules), or an error naming
+        it: called first, and by a command before the work that makes the tree (it may take minutes)."""
+        from .errors import StfbenchError
+
+        out = Path(out)
+        if out.exists() and not out.is_dir():
+            raise StfbenchError(f"{out}: exists and is not a folder")
+        if out.is_dir() and any(out.iterdir()):
+            if not force:
+                raise StfbenchError(f"{out}: folder is not empty (pass --force to replace it)")
+            if not (out / owner).is_file():
+                raise StfbenchError(
+                    f"{out}: holds files but is not a tree this command wrote (no {owner}); refusing to replace "
+                    "it even with --force: give an empty or new folder"
+                )
+        return out
 
     def __enter__(self) -> Path:
         self.tmp.chmod(DIR_MODE)  # mkdtemp makes it private; the finished tree is an ordinary folder (umask)
