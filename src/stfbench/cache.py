@@ -23,7 +23,7 @@ holds the readers' lock of each cached tree it opens, shared, until it ends:
 ``--prune`` removes the stale and incomplete entries not in use and last used more than ``idle`` hours
 ago, each judged again under its lock, and the digests of files that no longer exist (a re-hash, never a
 wrong answer). *Last used* is the latest of the folder's modification time (stamped at each open:
-:func:`~stfbench.engine.data.stamp_used`) and its files' access and modification times. Versions before
+:func:`~stfbench.paths.stamp_used`) and its files' access and modification times. Versions before
 this module neither hold nor stamp; their runs move only the access times, under ``relatime`` at most a
 day late, hence the default of 48 hours (under ``noatime`` never: do not prune while one runs).
 """
@@ -49,6 +49,7 @@ IDLE_HOURS = 48.0  # the default of ``--idle``: two days, as ``relatime`` moves 
 _LEFTOVER = re.compile(r"^\.(?P<name>.+?)\.(?:[A-Za-z0-9_]+\.(?:partial|tmp)|old|lock|readers)$")
 _KEYED = re.compile(r"^(?P<kind>.+)-[0-9a-f]{16}$")
 STATES = ("current", "stale", "incomplete", "unreadable", "not stfbench's")
+PRUNABLE = ("stale", "incomplete")  # the states --prune removes, where not in use and idle
 
 
 @dataclass(frozen=True)
@@ -70,7 +71,7 @@ class Entry:
 
     @property
     def removable(self) -> bool:
-        return self.state in ("stale", "incomplete") and not self.in_use
+        return self.state in PRUNABLE and not self.in_use
 
 
 def _walk(path: Path) -> tuple[int, float]:
@@ -283,7 +284,7 @@ def prune(
     now = time.time() if now is None else now
     removed, kept = [], []
     for e in entries():
-        if e.state not in ("stale", "incomplete"):
+        if e.state not in PRUNABLE:
             continue
         try:
             why = _why_kept(e, idle_hours, now) or _remove(root, e.name, idle_hours, now)
@@ -299,7 +300,7 @@ def prune(
 
 
 def _why_kept(e: Entry | None, idle_hours: float, now: float) -> str | None:
-    if e is None or e.state not in ("stale", "incomplete"):
+    if e is None or e.state not in PRUNABLE:
         return "remade or replaced meanwhile"
     if e.in_use:
         return "in use: a process is writing or reading it"
@@ -410,8 +411,8 @@ def render(found: Sequence[Entry], root: Path, idle_hours: float = IDLE_HOURS, n
     if not found:
         return f"cache {root}: empty"
     total = sum(e.size for e in found)
-    stale = [e for e in found if e.state in ("stale", "incomplete")]
-    removable = [e for e in stale if not e.in_use]
+    stale = [e for e in found if e.state in PRUNABLE]
+    removable = [e for e in found if e.removable]
     rows = [(e.name, e.kind, human(e.size), e.state + (", in use" if e.in_use else ""), _ago(e.idle_hours(now)), e.note)
             for e in found]  # fmt: skip
     table = tabulate(rows, headers=("name", "kind", "size", "state", "last used", "note"), tablefmt="github")

@@ -10,7 +10,7 @@ import argparse
 import math
 import os
 import sys
-from collections.abc import Collection, Sequence
+from collections.abc import Callable, Collection, Sequence
 
 from . import __version__
 from .datasets import DATASETS
@@ -40,32 +40,24 @@ def _count(low: int):
 SEED, POSITIVE = _count(0), _count(1)
 
 
-def DISTANCE(text: str) -> float:  # noqa: N802 (an argparse type, named as the others)
-    """An argparse type: a finite number above 0."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not math.isfinite(value) or value <= 0:
-        raise argparse.ArgumentTypeError(f"{text} is not a finite number above 0")
-    return value
+def _finite(what: str, within: str, ok: Callable[[float], bool], name: str):
+    """An argparse type: a finite number (``what``) for which ``ok`` holds, the bound in the message."""
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from None
+        if not math.isfinite(value) or not ok(value):
+            raise argparse.ArgumentTypeError(f"{text} is not a finite {within}")
+        return value
+
+    parse.__name__ = name
+    return parse
 
 
-DISTANCE.__name__ = "number > 0"
-
-
-def HOURS(text: str) -> float:  # noqa: N802 (an argparse type, named as the others)
-    """An argparse type: a finite number of hours, 0 or more."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number of hours, got {text!r}") from None
-    if not math.isfinite(value) or value < 0:
-        raise argparse.ArgumentTypeError(f"{text} is not a finite number of hours, 0 or more")
-    return value
-
-
-HOURS.__name__ = "hours >= 0"
+DISTANCE = _finite("a number", "number above 0", lambda v: v > 0, "number > 0")
+HOURS = _finite("a number of hours", "number of hours, 0 or more", lambda v: v >= 0, "hours >= 0")
 
 
 def FOLDER(text: str) -> str:  # noqa: N802 (an argparse type, named as the others)
@@ -714,6 +706,8 @@ def _output_help(what: str, folder: str) -> str:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from .cache import IDLE_HOURS
+
     parser = argparse.ArgumentParser(
         prog="stfbench",
         description="Source-only cross-weather LiDAR segmentation: train on clear-weather scans, test on "
@@ -957,7 +951,7 @@ def build_parser() -> argparse.ArgumentParser:
                                 "shares the cache, keep the default --idle: its trees look stale here.")  # fmt: skip
     cache.add_argument("--prune", action="store_true",
                        help="remove the stale and incomplete entries not in use and idle for --idle hours")  # fmt: skip
-    cache.add_argument("--idle", type=HOURS, default=48.0, metavar="HOURS",
+    cache.add_argument("--idle", type=HOURS, default=IDLE_HOURS, metavar="HOURS",
                        help="prune only entries last used more than this long ago (default 48: access times "
                        "move once a day under relatime); the listing counts them")  # fmt: skip
     cache.set_defaults(func=_cache)

@@ -14,7 +14,7 @@ import fcntl
 import os
 import sys
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import IO
@@ -122,6 +122,32 @@ def release_reading(name: str | None = None) -> None:
         lock = _READING.pop(held, None)
         if lock is not None:
             lock.close()
+
+
+def stamp_used(tree: Path) -> None:
+    """Set the modification time of a cached tree's folder to now, as it is opened: ``stfbench cache``
+    reads it as the tree's last use (the files' access times alone lag by up to a day under ``relatime``
+    and never move under ``noatime``). Nothing reads a folder's own times otherwise; a cache that cannot
+    be written is not stamped."""
+    try:
+        os.utime(tree)
+    except OSError:
+        pass
+
+
+def open_cached(tree: Path, mark: str, make: Callable[[], None]) -> Path:
+    """The cached ``tree`` once ``tree / mark`` exists, made by ``make`` under its lock if missing (another
+    process making it meanwhile finishes it first); held for reading (:func:`hold_for_reading`, checked
+    again after the hold, which waits while a prune removes it) and stamped (:func:`stamp_used`)."""
+    while True:
+        if (tree / mark).is_file():
+            hold_for_reading(tree.name)
+            if (tree / mark).is_file():
+                stamp_used(tree)
+                return tree
+        with cache_lock(tree.name):
+            if not (tree / mark).is_file():
+                make()
 
 
 def numba_cache_dir(package: Path) -> str | None:

@@ -124,22 +124,16 @@ def default_tree(preset: str, seed: int = 0, progress=None) -> CorruptedTree:
     corruption at every severity, written once to the cache (keyed by the scans' and the code's digests;
     a second process that wants it meanwhile waits for the first to write it)."""
     from .corruptions import MANIFEST
-    from .engine.data import stamp_used
-    from .paths import cache_lock, cache_root, hold_for_reading, say_generating
+    from .paths import cache_root, open_cached, say_generating
 
     scans = clean_scans("synthetic-kitti", preset, None, progress)
     root = cache_root() / default_tree_folder(scans.fingerprint(), seed)
-    while True:
-        if (root / MANIFEST).is_file():
-            hold_for_reading(root.name)  # as synthetic_tree: no prune removes it while this process reads it
-            if (root / MANIFEST).is_file():
-                stamp_used(root)
-                return open_tree(root)
-        with cache_lock(root.name):  # another process writing it meanwhile finishes it first
-            if not (root / MANIFEST).is_file():
-                say_generating(f"the corrupted tree of {len(scans)} held-out scans ({preset})", root)
-                write_tree(scans, root, seed, source="synthetic-kitti", name=DEFAULT_TREE, force=True,
-                           progress=progress)  # fmt: skip
+
+    def make() -> None:
+        say_generating(f"the corrupted tree of {len(scans)} held-out scans ({preset})", root)
+        write_tree(scans, root, seed, source="synthetic-kitti", name=DEFAULT_TREE, force=True, progress=progress)
+
+    return open_tree(open_cached(root, MANIFEST, make))
 
 
 def default_tree_folder(fingerprint: str, seed: int = 0) -> str:

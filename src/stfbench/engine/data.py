@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,7 +23,7 @@ import numpy as np
 
 from ..datasets import DATASETS, LidarDataset
 from ..errors import StfbenchError
-from ..paths import cache_lock, cache_root, hold_for_reading, say_generating
+from ..paths import cache_root, open_cached, say_generating
 from ..scan import Scan
 from .digests import PACKAGE, code_digest, fingerprint
 from .guard import GuardedTarget
@@ -105,35 +104,20 @@ def synthetic_key(dataset: type[LidarDataset], counts: Mapping[str, int]) -> str
     ).hexdigest()[:16]
 
 
-def stamp_used(tree: Path) -> None:
-    """Set the modification time of a cached tree's folder to now, as it is opened: ``stfbench cache``
-    reads it as the tree's last use (the files' access times alone lag by up to a day under ``relatime``
-    and never move under ``noatime``). Nothing reads a folder's own times otherwise; a cache that cannot
-    be written is not stamped."""
-    try:
-        os.utime(tree)
-    except OSError:
-        pass
-
-
 def synthetic_tree(dataset: type[LidarDataset], counts: Mapping[str, int], progress=None) -> tuple[Path, str]:
     """The cached synthetic twin of ``dataset`` with ``counts[split]`` scans per split (generated if
     missing), and its key (:func:`synthetic_key`)."""
     counts = {split: int(n) for split, n in sorted(counts.items()) if n}
     key = synthetic_key(dataset, counts)
     out = cache_root() / f"{dataset.format}-{key}"
-    while True:
-        if (out / ".complete").is_file():
-            hold_for_reading(out.name)  # no prune removes it while this process reads it
-            if (out / ".complete").is_file():  # not removed while the hold waited
-                stamp_used(out)
-                return out, key
-        with cache_lock(out.name):  # another process making the same tree finishes it first
-            if not (out / ".complete").is_file():
-                splits = ", ".join(f"{split}: {n} scans" for split, n in counts.items())
-                say_generating(f"the synthetic {dataset.format} twin ({splits})", out)
-                dataset.write_synthetic(out, counts, progress)
-                (out / ".complete").write_text(key)
+
+    def make() -> None:
+        splits = ", ".join(f"{split}: {n} scans" for split, n in counts.items())
+        say_generating(f"the synthetic {dataset.format} twin ({splits})", out)
+        dataset.write_synthetic(out, counts, progress)
+        (out / ".complete").write_text(key)
+
+    return open_cached(out, ".complete", make), key
 
 
 def _spread(n_available: int, wanted: int | None) -> list[int]:
