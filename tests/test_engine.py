@@ -414,7 +414,7 @@ def test_a_dry_run_says_what_would_be_reused_resumed_and_run_with_estimates_and_
     assert "(3 of them, 0.0 h, guessed from other methods' records: a method's step can cost several" in out
 
 
-def test_a_dry_runs_total_counts_a_shared_run_once_and_each_request_at_least_its_longest_run():
+def test_a_dry_runs_total_counts_a_shared_run_once_and_every_request_in_one_pool():
     from stfbench.engine.run import Job, Planned, first_of_each, wall_seconds
 
     def planned(record: str, action: str, estimate: float | None) -> Planned:
@@ -425,9 +425,10 @@ def test_a_dry_runs_total_counts_a_shared_run_once_and_each_request_at_least_its
               [shared, planned("d", "run", 100.0), planned("e", "run", None)]]  # fmt: skip
     assert [p.job.record.name for p in first_of_each(groups)] == ["a", "b", "c", "d", "e"]
     assert first_of_each(groups)[0] is groups[0][0]
-    # request 1: max((600 + 200) / 2, 600) = 600; request 2: d alone (a counts in request 1), max(50, 100) = 100
-    assert wall_seconds(groups, 2) == 700.0
-    assert wall_seconds(groups, 1) == 800.0 + 100.0
+    # one pool: a, b and d (a once; c is complete, e has no estimate): max((600 + 200 + 100) / 2, 600) = 600
+    assert wall_seconds(groups, 2) == 600.0
+    assert wall_seconds(groups, 1) == 900.0
+    assert wall_seconds(groups, 3) == 600.0  # never under the longest run
 
 
 def test_run_costs_estimate_from_the_variant_then_the_method_then_guess_and_never_across_schedules(tmp_path):
@@ -940,11 +941,29 @@ def test_a_preset_with_a_named_change_is_the_preset_with_that_change_and_a_prese
         presets.get_preset("cpu+nope")
 
 
-def test_parallel_jobs_give_the_same_records_as_serial_runs(tmp_path, ci_runs):
-    results = run(request(tmp_path, seeds=[0, 1], jobs=2))
-    assert [err for _, _, err in results] == [None, None]
+def test_parallel_jobs_give_the_same_records_as_serial_runs_in_one_pool_for_every_request(tmp_path, ci_runs):
+    """Two requests (a study's rows, or two studies) share one pool: the first request's one run does not
+    run alone while the second's wait, and the run both name runs once."""
+    import multiprocessing
+
+    seen = []
+
+    def report(job, record, err, reused):
+        seen.append((job.config["seed"], reused, len(multiprocessing.active_children())))
+
+    results = run([request(tmp_path, seeds=[0], jobs=2), request(tmp_path, seeds=[0, 1], jobs=2)], report=report)
+    assert [(job.config["seed"], err) for job, _, err in results] == [(0, None), (1, None)]
     assert results[0][1]["confusion"] == ci_runs[0]["confusion"]
     assert results[1][1]["confusion"] == ci_runs[2]["confusion"]
+    assert sorted(seed for seed, _, _ in seen) == [0, 1] and not any(reused for _, reused, _ in seen)
+    assert all(workers >= 1 for _, _, workers in seen)  # both trained in the pool's workers, none in this process
+
+
+def test_two_requests_that_would_write_one_record_differently_are_refused_before_any_run(tmp_path, ci_runs):
+    with pytest.raises(StfbenchError, match="two runs of this command would write it with different "
+                                            "configurations \\(threads: 1 -> 2\\); nothing was run"):  # fmt: skip
+        run([request(tmp_path, seeds=[0]), request(tmp_path, seeds=[0], threads=2)])
+    assert not (tmp_path / "ck").exists() or not list((tmp_path / "ck").glob("*.pt"))
 
 
 def test_with_jobs_the_reused_runs_are_reported_while_the_workers_train(tmp_path, ci_root, ci_runs):

@@ -300,11 +300,10 @@ def _study(args: argparse.Namespace) -> int:
             if said:
                 print(said.line, file=sys.stderr if said.failed else sys.stdout)
 
-    failed = False
     for study in studies:
         print(f"study {study.name}: {study.on(real).title}")
-        for job in requests(study, args.preset, args.seeds, real, **options):
-            failed |= any(err for _, _, err in run(job, _Bars(), report))
+    batch = [r for study in studies for r in requests(study, args.preset, args.seeds, real, **options)]
+    failed = any(err for _, _, err in run(batch, _Bars(), report))  # one pool for every study's runs
     tables = {name: build(name, Path(args.runs), args.preset, args.protocol, skip_unreadable=args.skip_unreadable,
                           real=real) for name in names}  # fmt: skip
     for name, group in tables.items():
@@ -329,8 +328,8 @@ def default_output(what: str, preset: str, real: Collection[str]) -> str:
 
 def _dry_run(groups: list[list], jobs: int) -> int:
     """``--dry-run``: one line per run (reuse, resume, run or fail, with its estimate), then the totals. Each
-    group is one request, run after the one before with its own ``jobs`` workers, so its wall time is at
-    least its longest run and at least its sum over ``jobs``."""
+    group is one request; :func:`~stfbench.engine.run.run` runs them all in one pool of ``jobs`` workers
+    (:func:`~stfbench.engine.run.wall_seconds`)."""
     from statistics import median
 
     from .engine.run import first_of_each, wall_seconds

@@ -404,43 +404,67 @@ def first_of_each(groups: Sequence[Sequence[Planned]]) -> list[Planned]:
 
 
 def wall_seconds(groups: Sequence[Sequence[Planned]], jobs: int) -> float:
-    """About how long the requests' estimated runs take, one request after the other, each with its own
-    ``jobs`` workers: per request, at least its longest run and at least its sum over ``jobs``."""
-    first = {id(p) for p in first_of_each(groups) if p.action in ("run", "resume") and p.estimate is not None}
-    total = 0.0
-    for group in groups:
-        mine = [p.estimate for p in group if id(p) in first]
-        total += max(sum(mine) / jobs, max(mine)) if mine else 0.0
-    return total
+    """About how long the requests' estimated runs take: :func:`run` runs every request's jobs in one pool
+    of ``jobs`` workers, so at least the longest run and at least their sum over ``jobs`` (a run two
+    requests name counts once)."""
+    mine = [p.estimate for p in first_of_each(groups) if p.action in ("run", "resume") and p.estimate is not None]
+    return max(sum(mine) / jobs, max(mine)) if mine else 0.0
+
+
+Result = tuple[Job, dict[str, Any] | None, BaseException | None]  # a job, its record or its error
 
 
 def run(
-    request: Request,
+    requests: Request | Sequence[Request],
     progress: Callable[[str, int, int], None] | None = None,
     report: Callable[[Job, dict[str, Any] | None, BaseException | None, bool], None] | None = None,
-) -> list[tuple[Job, dict[str, Any] | None, BaseException | None]]:
-    """Run every job of ``request``; a failing job is reported and the others still run.
+) -> list[Result]:
+    """Run every job of ``requests`` (one request, or several: a study's, or those of every study of
+    ``stfbench study all``); a failing job is reported and the others still run.
+
+    Every request is checked and its data prepared before any job starts; then the jobs of all of them go
+    to one pool of ``jobs`` workers, in order, so that no worker waits idle for the last run of one
+    request while another request's runs are queued. A run that two requests name (Table I's rows in
+    the ablations) runs once; two requests that would write one record with different configurations
+    are refused before anything runs. The requests share ``jobs`` and ``device``.
 
     Ctrl-C stops every running job after its current step (its checkpoint is kept), starts no queued
     job and raises :class:`~stfbench.engine.stop.Interrupted`; the same command resumes.
     """
-    preset, source, target, jobs = resolve(request)
-    _folders(request)
-    world = init_world(request.device)
-    todo, reuse, _ = _keyed(request, preset, source, target, jobs, progress)
-    results: list[tuple[Job, dict[str, Any] | None, BaseException | None]] = []
+    requests = [requests] if isinstance(requests, Request) else list(requests)
+    if len({(r.jobs, r.device) for r in requests}) > 1:
+        raise ValueError("the requests of one run() share jobs and device")
+    resolved = [(request, *resolve(request)) for request in requests]  # every name checked before any data
+    for request in requests:
+        _folders(request)
+    world = init_world(requests[0].device)
+    todo: dict[Path, tuple[Job, Request]] = {}
+    reuse: dict[Path, tuple[Job, dict[str, Any]]] = {}
+    for request, preset, source, target, jobs in resolved:
+        mine, reused, _ = _keyed(request, preset, source, target, jobs, progress)
+        for job in mine:
+            other = todo.get(job.record, (job,))[0]
+            if other.hash != job.hash:
+                differs = ", ".join((config_differences(other.config, job.config) or ["config hash"])[:4])
+                raise StfbenchError(f"{job.record}: two runs of this command would write it with different "
+                                    f"configurations ({differs}); nothing was run")  # fmt: skip
+            todo.setdefault(job.record, (job, request))
+        for job, record in reused:
+            reuse.setdefault(job.record, (job, record))
+    results: list[Result] = []
 
     def say_reused() -> None:  # a report may take minutes (a Scorer scoring a reused run): with a pool,
-        for job, existing in reuse:  # it is said once the workers have their jobs, so they train meanwhile
+        for job, existing in reuse.values():  # it is said once the workers have their jobs, so they train
             results.append((job, existing, None))
             if report:
                 report(job, existing, None, True)
 
-    if request.jobs > 1 and world.size == 1 and (len(todo) > 1 or (todo and reuse)):
-        results += _run_pool(request, todo, report, say_reused)
+    jobs = requests[0].jobs
+    if jobs > 1 and world.size == 1 and (len(todo) > 1 or (todo and reuse)):
+        results += _run_pool(jobs, list(todo.values()), report, say_reused)
     else:
         say_reused()
-        for job in todo:
+        for job, request in todo.values():
             try:
                 rec, err = execute(job, request, world, progress), None
             except Interrupted:
@@ -450,28 +474,26 @@ def run(
             results.append((job, rec, err))
             if report:
                 report(job, rec, err, False)
-    order = {id(j): k for k, j in enumerate(jobs)}
+    order = {id(job): k for k, job in enumerate(job for *_, planned in resolved for job in planned)}
     results.sort(key=lambda r: order[id(r[0])])
     return results
 
 
-def _run_pool(
-    request: Request, todo: list[Job], report, submitted: Callable[[], None]
-) -> list[tuple[Job, dict[str, Any] | None, BaseException | None]]:
-    """``todo`` in ``request.jobs`` worker processes (spawned: each one thread, its own torch);
+def _run_pool(jobs: int, todo: list[tuple[Job, Request]], report, submitted: Callable[[], None]) -> list[Result]:
+    """``todo`` in ``jobs`` worker processes (spawned: each one thread, its own torch), in order;
     ``submitted()`` is called in this process once every job is submitted."""
     import multiprocessing
     from concurrent.futures import wait
 
     ctx = multiprocessing.get_context("spawn")
     event = ctx.Event()
-    results: list[tuple[Job, dict[str, Any] | None, BaseException | None]] = []
+    results: list[Result] = []
     futures: dict[Any, Job] = {}
     killed = False
-    pool = ProcessPoolExecutor(max_workers=request.jobs, mp_context=ctx, initializer=init_worker, initargs=(event,))
+    pool = ProcessPoolExecutor(max_workers=jobs, mp_context=ctx, initializer=init_worker, initargs=(event,))
     try:
         with sigint_blocked():  # the workers start with SIGINT blocked, until init_worker handles it
-            futures = {pool.submit(_worker, job, request): job for job in todo}
+            futures = {pool.submit(_worker, job, request): job for job, request in todo}
         submitted()
         for future in as_completed(futures):
             job = futures[future]
