@@ -115,9 +115,9 @@ def test_every_interval_the_readme_quotes_is_in_a_committed_table(regenerated, r
 def test_every_interval_the_interim_section_quotes_is_in_the_rerun_records_tables():
     """While the rerun is under way the README reads its records so far (``results/runs-next``, the
     robustness records ``results/robustness``, rescored on main's tree) in its own section: Table I and
-    the per-weather table are complete (seeds 0-4; the plain-CE rows 0-2, as their study has), and each
-    interval quoted there, like ``+5.20 [+4.09, +6.26]`` or a ratio's ``+0.074 [+0.046, +0.100]``, must
-    be in their tables."""
+    the per-weather table are complete (seeds 0-4; the plain-CE rows 0-2, as their study has), and so is
+    Table II (seeds 0-2); each interval quoted there, like ``+5.20 [+4.09, +6.26]``, a ratio's ``+0.074
+    [+0.046, +0.100]`` or Table II's ``+3.30 [+1.69, +5.19]``, must be in their tables."""
     readme = (REPO / "README.md").read_text()
     if "### The rerun so far" not in readme:
         pytest.skip("no interim section: the rerun's records have replaced the study's")
@@ -126,7 +126,7 @@ def test_every_interval_the_interim_section_quotes_is_in_the_rerun_records_table
     from stfbench.tables import robustness
 
     runs = REPO / "results" / "runs-next"
-    tables = render(build("compare", runs, "cpu"), "markdown")
+    tables = render(build("compare", runs, "cpu"), "markdown") + render(build("ablation", runs, "cpu"), "markdown")
     tables += robustness.markdown(robustness.build(REPO / "results" / "robustness", "cpu", runs_dir=runs))
     assert quoted and [q for q in quoted if q not in tables] == []
 
