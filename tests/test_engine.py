@@ -429,6 +429,10 @@ def test_a_dry_runs_total_counts_a_shared_run_once_and_every_request_in_one_pool
     assert wall_seconds(groups, 2) == 600.0
     assert wall_seconds(groups, 1) == 900.0
     assert wall_seconds(groups, 3) == 600.0  # never under the longest run
+    other = Planned(Job({"threads": 2}, "h2", Path("a"), Path()), "run", estimate=600.0)  # a, configured otherwise
+    with pytest.raises(StfbenchError, match="a: two runs of this command would write it with different "
+                                            "configurations \\(threads: absent -> 2\\)"):  # fmt: skip
+        first_of_each([*groups, [other]])
 
 
 def test_run_costs_estimate_from_the_variant_then_the_method_then_guess_and_never_across_schedules(tmp_path):
@@ -959,11 +963,11 @@ def test_parallel_jobs_give_the_same_records_as_serial_runs_in_one_pool_for_ever
     assert all(workers >= 1 for _, _, workers in seen)  # both trained in the pool's workers, none in this process
 
 
-def test_two_requests_that_would_write_one_record_differently_are_refused_before_any_run(tmp_path, ci_runs):
+def test_two_requests_that_would_write_one_record_differently_are_refused_before_any_run(tmp_path):
     with pytest.raises(StfbenchError, match="two runs of this command would write it with different "
                                             "configurations \\(threads: 1 -> 2\\); nothing was run"):  # fmt: skip
-        run([request(tmp_path, seeds=[0]), request(tmp_path, seeds=[0], threads=2)])
-    assert not (tmp_path / "ck").exists() or not list((tmp_path / "ck").glob("*.pt"))
+        run([request(tmp_path, seeds=[1]), request(tmp_path, seeds=[0]), request(tmp_path, seeds=[0], threads=2)])
+    assert list(tmp_path.rglob("*.json")) == [] and list(tmp_path.rglob("*.pt")) == []  # not even seed 1 ran
 
 
 def test_with_jobs_the_reused_runs_are_reported_while_the_workers_train(tmp_path, ci_root, ci_runs):

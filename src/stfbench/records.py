@@ -142,8 +142,8 @@ def config_differences(old: Any, new: Any, where: str = "") -> list[str]:
         for key in sorted(set(old) | set(new), key=str):
             name = f"{where}.{key}" if where else str(key)
             if key not in old or key not in new:
-                out.append(f"{name}: {'absent' if key not in old else old[key]!r} -> "
-                           f"{'absent' if key not in new else new[key]!r}")  # fmt: skip
+                out.append(f"{name}: {'absent' if key not in old else repr(old[key])} -> "
+                           f"{'absent' if key not in new else repr(new[key])}")  # fmt: skip
             else:
                 out += config_differences(old[key], new[key], name)
         return out

@@ -8,7 +8,7 @@ from __future__ import annotations
 import os
 import time
 import traceback
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -393,20 +393,31 @@ def preview(
     return [planned[id(job)] for job in jobs]
 
 
+def once(jobs: Iterable[Job]) -> dict[Path, Job]:
+    """Each record once, as the first job that names it (two studies can share a run: Table I's rows in
+    the ablations); two jobs that would write one record with different configurations are refused."""
+    seen: dict[Path, Job] = {}
+    for job in jobs:
+        other = seen.setdefault(job.record, job)
+        if other.hash != job.hash:
+            differs = ", ".join((config_differences(other.config, job.config) or ["config hash"])[:4])
+            raise StfbenchError(f"{job.record}: two runs of this command would write it with different "
+                                f"configurations ({differs}); nothing was run")  # fmt: skip
+    return seen
+
+
 def first_of_each(groups: Sequence[Sequence[Planned]]) -> list[Planned]:
-    """Each run once, as the first request that names it plans it (two studies can share a run: Table I's
-    rows in the ablations; the later request finds its record made)."""
-    seen: dict[Path, Planned] = {}
-    for group in groups:
-        for p in group:
-            seen.setdefault(p.job.record, p)
-    return list(seen.values())
+    """Each run once, as the first request that names it plans it (:func:`once`: refused as :func:`run`
+    refuses it where two requests would write one record differently)."""
+    first = once(p.job for group in groups for p in group)
+    return [p for group in groups for p in group if first[p.job.record] is p.job]
 
 
 def wall_seconds(groups: Sequence[Sequence[Planned]], jobs: int) -> float:
-    """About how long the requests' estimated runs take: :func:`run` runs every request's jobs in one pool
-    of ``jobs`` workers, so at least the longest run and at least their sum over ``jobs`` (a run two
-    requests name counts once)."""
+    """About how long the requests' estimated runs take: :func:`run` runs every request's jobs, in order,
+    ``jobs`` at a time, so at least the longest run and at least their sum over ``jobs`` (a run two
+    requests name counts once). A lower bound: taken in order, runs of 10, 10 and 60 min on two
+    workers end at 70 min, not 60 (at most one run more)."""
     mine = [p.estimate for p in first_of_each(groups) if p.action in ("run", "resume") and p.estimate is not None]
     return max(sum(mine) / jobs, max(mine)) if mine else 0.0
 
@@ -422,49 +433,44 @@ def run(
     """Run every job of ``requests`` (one request, or several: a study's, or those of every study of
     ``stfbench study all``); a failing job is reported and the others still run.
 
-    Every request is checked and its data prepared before any job starts; then the jobs of all of them go
-    to one pool of ``jobs`` workers, in order, so that no worker waits idle for the last run of one
+    Every request is checked and its data prepared before any job starts; then the jobs of all of them run
+    in order, ``jobs`` at a time in one pool, so that no worker waits idle for the last run of one
     request while another request's runs are queued. A run that two requests name (Table I's rows in
-    the ablations) runs once; two requests that would write one record with different configurations
-    are refused before anything runs. The requests share ``jobs`` and ``device``.
+    the ablations) runs once (:func:`once`); two requests that would write one record with different
+    configurations are refused before anything runs. The requests share ``jobs`` and ``device``.
 
     Ctrl-C stops every running job after its current step (its checkpoint is kept), starts no queued
     job and raises :class:`~stfbench.engine.stop.Interrupted`; the same command resumes.
     """
     requests = [requests] if isinstance(requests, Request) else list(requests)
+    if not requests:
+        return []
     if len({(r.jobs, r.device) for r in requests}) > 1:
         raise ValueError("the requests of one run() share jobs and device")
     resolved = [(request, *resolve(request)) for request in requests]  # every name checked before any data
     for request in requests:
         _folders(request)
     world = init_world(requests[0].device)
-    todo: dict[Path, tuple[Job, Request]] = {}
-    reuse: dict[Path, tuple[Job, dict[str, Any]]] = {}
-    for request, preset, source, target, jobs in resolved:
-        mine, reused, _ = _keyed(request, preset, source, target, jobs, progress)
-        for job in mine:
-            other = todo.get(job.record, (job,))[0]
-            if other.hash != job.hash:
-                differs = ", ".join((config_differences(other.config, job.config) or ["config hash"])[:4])
-                raise StfbenchError(f"{job.record}: two runs of this command would write it with different "
-                                    f"configurations ({differs}); nothing was run")  # fmt: skip
-            todo.setdefault(job.record, (job, request))
-        for job, record in reused:
-            reuse.setdefault(job.record, (job, record))
+    keyed = []  # (request, jobs to run, complete records to reuse), every request's data prepared
+    for request, preset, source, target, planned in resolved:
+        keyed.append((request, *_keyed(request, preset, source, target, planned, progress)[:2]))
+    first = once(job for _, mine, reused in keyed for job in (*mine, *(job for job, _ in reused)))
+    todo = [(job, request) for request, mine, _ in keyed for job in mine if first[job.record] is job]
+    reuse = [(job, record) for _, _, reused in keyed for job, record in reused if first[job.record] is job]
     results: list[Result] = []
 
     def say_reused() -> None:  # a report may take minutes (a Scorer scoring a reused run): with a pool,
-        for job, existing in reuse.values():  # it is said once the workers have their jobs, so they train
+        for job, existing in reuse:  # it is said once the workers have their jobs, so they train
             results.append((job, existing, None))
             if report:
                 report(job, existing, None, True)
 
     jobs = requests[0].jobs
     if jobs > 1 and world.size == 1 and (len(todo) > 1 or (todo and reuse)):
-        results += _run_pool(jobs, list(todo.values()), report, say_reused)
+        results += _run_pool(jobs, todo, report, say_reused)
     else:
         say_reused()
-        for job, request in todo.values():
+        for job, request in todo:
             try:
                 rec, err = execute(job, request, world, progress), None
             except Interrupted:
