@@ -208,6 +208,12 @@ def test_a_rerun_gives_bit_identical_metrics(ci_runs):
     assert first["metrics"] == second["metrics"]
 
 
+def test_a_record_keeps_the_cpu_seconds_of_its_training_beside_its_wall_seconds(ci_runs):
+    """One thread: at most its wall seconds (and a little for the interpreter), fewer where it shared a core."""
+    timing = ci_runs[0]["timing"]
+    assert 0 < timing["train_cpu_s"] <= 1.1 * timing["train_s"] + 0.5
+
+
 def test_another_seed_gives_another_run(ci_runs):
     first, _, other = ci_runs
     assert first["training"]["curve"] != other["training"]["curve"]
