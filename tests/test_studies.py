@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 import shutil
 from dataclasses import replace
+from pathlib import Path
 
 import pytest
 
@@ -72,7 +73,8 @@ def test_a_study_on_real_datasets_writes_their_records_and_tables_apart(tmp_path
     kitti = write_semantickitti(tmp_path / "kitti", 5, 0, splits={"train": 4, "val": 1})
     stf = write_semanticstf(tmp_path / "stf", 5, 0, splits={"train": 4, "val": 1, "test": 0})
     data = ["--data", f"semantickitti:{kitti}", "--data", f"semanticstf:{stf}"]
-    study = ["study", "compare", "--preset", "real", "--seeds", "0", "--jobs", "1", "--runs", "runs", "--no-figures"]
+    study = ["study", "compare", "--preset", "real", "--seeds", "0", "--jobs", "1", "--runs", "runs", "--no-figures",
+             "--checkpoints", "models"]  # fmt: skip
     assert main([*study, *data]) == 0
     out = capsys.readouterr().out
     assert "study compare: SemanticKITTI -> SemanticSTF (Table I layout)" in out
@@ -82,6 +84,8 @@ def test_a_study_on_real_datasets_writes_their_records_and_tables_apart(tmp_path
     record = json.loads(next((tmp_path / "runs/semantickitti-to-semanticstf/real/lga").glob("seed0.json")).read_text())
     assert (record["config"]["source"], record["config"]["target"]) == ("semantickitti", "semanticstf")
     assert record["clear_target"] is None  # a real target has no clear twin
+    assert Path(record["checkpoint"]).parent == Path("models") and (tmp_path / record["checkpoint"]).is_file()
+    assert not (tmp_path / ".stfbench").exists()  # --checkpoints: none in the default folder
     assert not list((tmp_path / "cache").glob("semantic*"))  # no synthetic twin was generated
     assert (tmp_path / "results/tables/real-semantickitti-semanticstf/compare.md").is_file()
     assert not (tmp_path / "results/tables/real").exists()  # the synthetic study's tables are not touched
@@ -95,8 +99,9 @@ def test_a_study_on_real_datasets_writes_their_records_and_tables_apart(tmp_path
         shutil.copytree(tmp_path / f"runs/semantickitti-to-semanticstf/real/{method}",
                         tmp_path / f"two/semantickitti-to-semanticstf/real/{method}")  # fmt: skip
     robustness = ["robustness", "--tree", "kitti-c", "--preset", "real", "--seeds", "0", "--runs", "two",
-                  "--out", "rob", "--no-figures", "--data", "semantickitti", "--data", "semanticstf"]  # fmt: skip
-    assert main(robustness) == 0  # the real-data runs' models, scored on the corrupted real source
+                  "--out", "rob", "--no-figures", "--data", "semantickitti", "--data", "semanticstf",
+                  "--checkpoints", "models"]  # fmt: skip
+    assert main(robustness) == 0  # the real-data runs' models (the study's --checkpoints), on the corrupted source
     out = capsys.readouterr().out
     assert "SemanticKITTI -> SemanticSTF models on kitti-c" in out and "| SemanticSTF target" in out
     scored = sorted(p.parent.name for p in (tmp_path / "rob/kitti-c/real").glob("*/seed0.json"))

@@ -279,7 +279,7 @@ def _study(args: argparse.Namespace) -> int:
         else output_folder("--figures", args.figures or default_output("figures", args.preset, real), not args.dry_run)
     )
     options = {"runs_dir": Path(args.runs), "jobs": jobs, "force": args.force, "device": args.device,
-               "threads": args.threads}  # fmt: skip
+               "threads": args.threads, "checkpoints": Path(args.checkpoints)}  # fmt: skip
     if args.dry_run:
         from .engine.run import preview
         from .records import RunCosts
@@ -292,7 +292,7 @@ def _study(args: argparse.Namespace) -> int:
     if args.robustness:
         from .robustness import Scorer
 
-        score = Scorer(args.preset, (0, 1, 2), Path(args.robustness), CHECKPOINTS)
+        score = Scorer(args.preset, (0, 1, 2), Path(args.robustness), Path(args.checkpoints))
 
         def report(job, record, err, reused) -> None:
             _report(job, record, err, reused)
@@ -813,6 +813,8 @@ def build_parser() -> argparse.ArgumentParser:
                        help="torch threads per run (recorded; results depend on it)")  # fmt: skip
     study.add_argument("--jobs", type=POSITIVE, help="runs in parallel (default 2 on the CPU, 1 on CUDA)")
     study.add_argument("--runs", type=FOLDER, default="results/runs", help="records folder (default results/runs)")
+    study.add_argument("--checkpoints", type=FOLDER, default=str(CHECKPOINTS),
+                       help=f"checkpoint folder (default {CHECKPOINTS}; --robustness scores those)")  # fmt: skip
     study.add_argument("--tables", type=FOLDER, help=_output_help("the tables go", "tables"))
     study.add_argument("--figures", type=FOLDER, help=_output_help("the figures go", "figures"))
     study.add_argument("--no-figures", action="store_true", help="write the tables only")
