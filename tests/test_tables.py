@@ -554,6 +554,15 @@ def test_the_cost_of_a_tables_runs_is_stated_under_it_resumed_runs_at_their_own_
     assert ("Cost by the records' clocks: 3 runs, 0.6 h in all (one CPU thread each; median 10.5 min a run, "
             "longest 15.5); 1 resumed from a checkpoint that kept no time, counted at their own rate over the whole "
             "schedule; 4 whose records cannot say are left out.") in table.notes  # fmt: skip
+    for seed, (train_s, cpu) in ((0, (600.0, 300.0)), (2, (900.0, 900.0))):  # newer records keep CPU seconds too
+        rec = record("source_only", seed, [cm(20, 10)])
+        rec["timing"] = {"data_s": 1.0, "train_s": train_s, "eval_s": 29.0, "train_cpu_s": cpu}
+        rec["training"] = {"iterations": 1000, "resumed_at": None}
+        write(runs, rec)
+    (table,) = build("compare", runs, reps=10)
+    # (300 + 900) / (600 + 900): seed 0 shared its core half the time, seed 2 had it: 80 % of one
+    (cost,) = [n for n in table.notes if n.startswith("Cost by")]
+    assert cost.endswith("; training had 80 % of a core (CPU over wall seconds, the 2 runs that recorded it).")
 
 
 def test_table_cli_errors_name_the_folder(tmp_path, capsys):

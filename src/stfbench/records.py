@@ -236,6 +236,11 @@ class RunCost(NamedTuple):
     scaled: bool  # the training was timed only after a resume, and is counted at that rate
 
 
+def is_number(value: Any) -> bool:
+    """A JSON number (not a bool, which Python counts as an int)."""
+    return isinstance(value, int | float) and not isinstance(value, bool)
+
+
 def run_parts(record: dict[str, Any]) -> RunCost | None:
     """What one run cost by its record's own clock; None where the record cannot say. A run resumed from a
     checkpoint adds the training seconds the checkpoint kept (``train_s_before_resume``); records made
@@ -243,10 +248,7 @@ def run_parts(record: dict[str, Any]) -> RunCost | None:
     ``T``, and their training is counted at that rate over all ``T`` (``scaled``; unknown if ``r = T``)."""
     timing, training = record.get("timing"), record.get("training")
     training = training if isinstance(training, dict) else {}
-
-    def number(value: Any) -> bool:
-        return isinstance(value, int | float) and not isinstance(value, bool)
-
+    number = is_number
     if not isinstance(timing, dict) or not number(timing.get("train_s")):
         return None
     if not all(number(timing[k]) for k in ("data_s", "eval_s", "train_s_before_resume") if k in timing):

@@ -50,7 +50,7 @@ import numpy as np
 
 from ..errors import StfbenchError
 from ..metrics import ALL, class_iou_of_counts, iou_counts, precision_recall_of_counts
-from ..records import read_record, run_parts, seed_records, variant_folder
+from ..records import is_number, read_record, run_parts, seed_records, variant_folder
 from ..registry import Registry
 from ..stats import Cell, Difference, Runs, paired_difference, paired_resilience_difference, resilience, weather_drop
 from ..studies import STUDIES, Study, data_flags
@@ -281,6 +281,12 @@ def cost_notes(runs: list[Runs]) -> list[str]:
                  "whole schedule")  # fmt: skip
     if len(costs) < len(records):
         text += f"; {len(records) - len(costs)} whose records cannot say are left out"
+    timed = [t for t in (r.get("timing") for r in records) if isinstance(t, dict) and is_number(t.get("train_cpu_s"))
+             and is_number(t.get("train_s")) and t["train_s"] > 0]  # fmt: skip
+    if one and timed:  # a one-thread run with a core to itself spends its wall seconds: the share says it had
+        share = sum(t["train_cpu_s"] for t in timed) / sum(t["train_s"] for t in timed)
+        text += (f"; training had {100 * share:.0f} % of a core (CPU over wall seconds, the "
+                 f"{len(timed)} run{'s' * (len(timed) != 1)} that recorded it)")  # fmt: skip
     return [text + "."]
 
 
