@@ -9,6 +9,7 @@ import os
 import signal
 import subprocess
 import sys
+import time
 from dataclasses import replace
 from pathlib import Path
 
@@ -92,6 +93,16 @@ class Diverges(Method):
         return {"ce": loss * float("nan") if step.iteration == 4 else loss}
 
 
+class Sleeper(Method):
+    """Waits a tenth of a second each step, as a run does whose core another process holds."""
+
+    name = "sleeper"
+
+    def training_step(self, step):
+        time.sleep(0.1)
+        return super().training_step(step)
+
+
 class Buggy(Method):
     name = "buggy"
 
@@ -101,7 +112,7 @@ class Buggy(Method):
 
 @pytest.fixture
 def test_methods(monkeypatch):
-    for cls in (Recorder, Twin, Other, Diverges, Buggy):
+    for cls in (Recorder, Twin, Other, Diverges, Sleeper, Buggy):
         monkeypatch.setitem(METHODS, cls.name, cls)
     SEEN.clear()
 
@@ -208,10 +219,11 @@ def test_a_rerun_gives_bit_identical_metrics(ci_runs):
     assert first["metrics"] == second["metrics"]
 
 
-def test_a_record_keeps_the_cpu_seconds_of_its_training_beside_its_wall_seconds(ci_runs):
-    """One thread: at most its wall seconds (and a little for the interpreter), fewer where it shared a core."""
-    timing = ci_runs[0]["timing"]
-    assert 0 < timing["train_cpu_s"] <= 1.1 * timing["train_s"] + 0.5
+def test_a_record_keeps_the_cpu_seconds_of_its_training_beside_its_wall_seconds(tmp_path, tiny, test_methods):
+    """One thread: about its wall seconds where it had a core, fewer where it waited (here: slept)."""
+    _, record = only(run(request(tmp_path, methods=["sleeper"], preset="tiny")))
+    timing = record["timing"]  # 6 steps, each 0.1 s asleep: at least 0.6 s of wall time that uses no CPU
+    assert 0 < timing["train_cpu_s"] <= timing["train_s"] - 0.5
 
 
 def test_another_seed_gives_another_run(ci_runs):

@@ -562,7 +562,11 @@ def test_the_cost_of_a_tables_runs_is_stated_under_it_resumed_runs_at_their_own_
     (table,) = build("compare", runs, reps=10)
     # (300 + 900) / (600 + 900): seed 0 shared its core half the time, seed 2 had it: 80 % of one
     (cost,) = [n for n in table.notes if n.startswith("Cost by")]
-    assert cost.endswith("; training had 80 % of a core (CPU over wall seconds, the 2 runs that recorded it).")
+    assert cost.endswith("; training had 80 % of a core (CPU over wall seconds of the 2 runs that recorded it).")
+    rec["config"]["threads"] = 2  # two threads can spend twice their wall seconds: no share is said
+    write(runs, rec)
+    (table,) = build("compare", runs, reps=10)
+    assert not any("of a core" in n for n in table.notes)
 
 
 def test_table_cli_errors_name_the_folder(tmp_path, capsys):
@@ -692,12 +696,14 @@ def test_study_runs_what_is_missing_then_writes_tables_and_figures(tmp_path, mon
     monkeypatch.setitem(presets.PRESETS, "tiny", TINY)
     monkeypatch.setenv("STFBENCH_CACHE", str(tmp_path / "cache"))
     monkeypatch.chdir(tmp_path)
-    args = ["study", "compare", "--preset", "tiny", "--seeds", "0", "--jobs", "1", "--runs", "runs"]
+    args = ["study", "compare", "--preset", "tiny", "--seeds", "0", "--jobs", "1", "--runs", "runs",
+            "--checkpoints", "ck"]  # fmt: skip
     assert main([*args, "--robustness", "rob"]) == 0  # each Table I run scored on the corruptions as it ends
     out = capsys.readouterr().out
     scored = sorted(p.parent.name for p in (tmp_path / "rob/synthetic-kitti-c/tiny").glob("*/seed0.json"))
     assert scored == sorted(METHODS) and out.count("robustness: wrote ") == len(METHODS)  # not the Oracle, plain CE
-    table_only = ["robustness", "--preset", "tiny", "--seeds", "0", "--runs", "runs", "--out", "rob", "--no-figures"]
+    table_only = ["robustness", "--preset", "tiny", "--seeds", "0", "--runs", "runs", "--out", "rob", "--no-figures",
+                  "--checkpoints", "ck"]  # fmt: skip
     assert main(table_only) == 0
     assert f"{len(METHODS)} evaluated before, 0 to evaluate" in capsys.readouterr().out
     assert "| Ours (lga)" in out and "mIoU by weather" in out and "Reported by the paper" not in out

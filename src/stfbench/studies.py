@@ -267,7 +267,7 @@ def requests(
     """The :class:`~stfbench.engine.run.Request` s that run every row of ``study`` and its reference rows
     over ``seeds`` (default: the study's own), one per source. ``paths`` holds the folder of each real
     dataset the study reads (``study.on(paths)``); ``options`` as a request's (``runs_dir``, ``jobs``,
-    ``force``, ``device``, ``threads``)."""
+    ``force``, ``device``, ``threads``, ``checkpoints``)."""
     from .engine.run import Request
 
     paths = dict(paths or {})

@@ -168,10 +168,8 @@ def _execute(job: Job, request: Request, world: World, progress) -> dict[str, An
         if progress:
             progress(f"train {job.config['variant']} seed {job.config['seed']} (loss {loss:.3f})", done, total)
 
-    cpu0 = time.process_time()
     trained = train(job.config, job.hash, source.train, job.checkpoint, device, world, train_progress,
                     resume=not request.force, checkpoint_every=job.checkpoint_every)  # fmt: skip
-    train_cpu_s = time.process_time() - cpu0
     model = trained.method.deploy(trained.backbone)
     source_val = None
     if source.val is not None and len(source.val):
@@ -212,7 +210,7 @@ def _execute(job: Job, request: Request, world: World, progress) -> dict[str, An
             "train_s": round(trained.seconds, 3),  # this process's; a resumed run's earlier ones follow
             # its CPU seconds meanwhile: one thread that had a core to itself spent about train_s; one that
             # shared it with other work, less (the records' clocks are not the machine's pace alone)
-            "train_cpu_s": round(train_cpu_s, 3),
+            "train_cpu_s": round(trained.cpu_seconds, 3),
             "eval_s": round(result.seconds, 3),
         },
         "environment": environment(request.device, request.threads),

@@ -47,6 +47,7 @@ class Trained:
     kept: list[tuple[int, float, dict[str, torch.Tensor]]] = field(default_factory=list)  # (iteration, s, weights)
     seconds_before: float | None = 0.0  # training seconds before a resume, from the checkpoint (None: unknown)
     segments: list[dict[str, Any]] = field(default_factory=list)  # who trained which steps (:func:`segment`)
+    cpu_seconds: float = 0.0  # this process's CPU seconds over the same span as ``seconds`` (one thread: <= it)
 
 
 def segment(config: dict[str, Any], start: int) -> dict[str, Any]:
@@ -248,7 +249,7 @@ def train(
             "seconds": None if before is None else before + time.perf_counter() - t0, "segments": segments,
         }  # fmt: skip
 
-    t0 = time.perf_counter()
+    t0, cpu0 = time.perf_counter(), time.process_time()
     chunk = max(1, total // 50)
     last_saved = start
     kept: list[tuple[int, float, dict[str, torch.Tensor]]] = []
@@ -305,4 +306,5 @@ def train(
             if stopping:
                 raise Interrupted(f"interrupted after step {done} of {total}; the checkpoint {checkpoint} is kept: "
                                   "run the same command again to resume")  # fmt: skip
-    return Trained(backbone, method, curve, time.perf_counter() - t0, start, total, stats, kept, before, segments)
+    return Trained(backbone, method, curve, time.perf_counter() - t0, start, total, stats, kept, before, segments,
+                   time.process_time() - cpu0)  # fmt: skip

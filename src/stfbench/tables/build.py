@@ -271,7 +271,8 @@ def cost_notes(runs: list[Runs]) -> list[str]:
     if not costs:
         return []
     seconds = [c.fixed + c.train for c in costs]
-    one = all(r["config"].get("threads", 1) == 1 and r["config"].get("device", "cpu") == "cpu" for r in records)
+    one = all(r["config"].get("threads", 1) == 1 and r["config"].get("device", "cpu") == "cpu"
+              and r["config"].get("world_size", 1) == 1 for r in records)  # fmt: skip
     each = "one CPU thread each; " if one else ""
     text = (f"Cost by the records' clocks: {len(seconds)} runs, {sum(seconds) / 3600:.1f} h in all ({each}median "
             f"{median(seconds) / 60:.1f} min a run, longest {max(seconds) / 60:.1f})")  # fmt: skip
@@ -281,11 +282,11 @@ def cost_notes(runs: list[Runs]) -> list[str]:
                  "whole schedule")  # fmt: skip
     if len(costs) < len(records):
         text += f"; {len(records) - len(costs)} whose records cannot say are left out"
-    timed = [t for t in (r.get("timing") for r in records) if isinstance(t, dict) and is_number(t.get("train_cpu_s"))
-             and is_number(t.get("train_s")) and t["train_s"] > 0]  # fmt: skip
+    timed = [r["timing"] for r in records if run_parts(r) is not None and is_number(r["timing"].get("train_cpu_s"))
+             and r["timing"]["train_s"] > 0]  # fmt: skip
     if one and timed:  # a one-thread run with a core to itself spends its wall seconds: the share says it had
         share = sum(t["train_cpu_s"] for t in timed) / sum(t["train_s"] for t in timed)
-        text += (f"; training had {100 * share:.0f} % of a core (CPU over wall seconds, the "
+        text += (f"; training had {100 * share:.0f} % of a core (CPU over wall seconds of the "
                  f"{len(timed)} run{'s' * (len(timed) != 1)} that recorded it)")  # fmt: skip
     return [text + "."]
 
