@@ -328,7 +328,7 @@ def default_output(what: str, preset: str, real: Collection[str]) -> str:
 
 def _dry_run(groups: list[list], jobs: int) -> int:
     """``--dry-run``: one line per run (reuse, resume, run or fail, with its estimate), then the totals. Each
-    group is one request; :func:`~stfbench.engine.run.run` runs them all in one pool of ``jobs`` workers
+    group is one request; :func:`~stfbench.engine.run.run` runs them all in order, ``jobs`` at a time
     (:func:`~stfbench.engine.run.wall_seconds`)."""
     from statistics import median
 

@@ -248,14 +248,13 @@ def run_parts(record: dict[str, Any]) -> RunCost | None:
     ``T``, and their training is counted at that rate over all ``T`` (``scaled``; unknown if ``r = T``)."""
     timing, training = record.get("timing"), record.get("training")
     training = training if isinstance(training, dict) else {}
-    number = is_number
-    if not isinstance(timing, dict) or not number(timing.get("train_s")):
+    if not isinstance(timing, dict) or not is_number(timing.get("train_s")):
         return None
-    if not all(number(timing[k]) for k in ("data_s", "eval_s", "train_s_before_resume") if k in timing):
+    if not all(is_number(timing[k]) for k in ("data_s", "eval_s", "train_s_before_resume") if k in timing):
         return None
     fixed = float(timing.get("data_s", 0.0)) + float(timing.get("eval_s", 0.0))
     total, resumed = training.get("iterations"), training.get("resumed_at")
-    if not all(v is None or number(v) for v in (total, resumed)):
+    if not all(v is None or is_number(v) for v in (total, resumed)):
         return None
     if "train_s_before_resume" in timing:
         return RunCost(fixed, timing["train_s"] + timing["train_s_before_resume"], False)

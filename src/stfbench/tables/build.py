@@ -267,7 +267,8 @@ def environment_notes(runs: list[Runs]) -> list[str]:
 def cost_notes(runs: list[Runs]) -> list[str]:
     """One sentence: how long the table's runs took in all, by their records' clocks."""
     records = [record for r in runs for record in r.records.values()]
-    costs = [c for c in map(run_parts, records) if c is not None]
+    parts = [(record, run_parts(record)) for record in records]
+    costs = [c for _, c in parts if c is not None]
     if not costs:
         return []
     seconds = [c.fixed + c.train for c in costs]
@@ -282,7 +283,7 @@ def cost_notes(runs: list[Runs]) -> list[str]:
                  "whole schedule")  # fmt: skip
     if len(costs) < len(records):
         text += f"; {len(records) - len(costs)} whose records cannot say are left out"
-    timed = [r["timing"] for r in records if run_parts(r) is not None and is_number(r["timing"].get("train_cpu_s"))
+    timed = [r["timing"] for r, c in parts if c is not None and is_number(r["timing"].get("train_cpu_s"))
              and r["timing"]["train_s"] > 0]  # fmt: skip
     if one and timed:  # a one-thread run with a core to itself spends its wall seconds: the share says it had
         share = sum(t["train_cpu_s"] for t in timed) / sum(t["train_s"] for t in timed)
